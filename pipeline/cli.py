@@ -1,0 +1,78 @@
+"""The `loco` command: a lazy dispatcher to each package's entry points.
+
+Subcommands are listed here by name with the module that implements them; nothing is imported
+until a subcommand runs, so ``loco --help`` answers without loading torch or MuJoCo. Each entry
+point is a function ``main(argv: list[str]) -> int`` that parses its own arguments (with tyro,
+from a frozen dataclass config).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# name -> (module:function, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("pipeline.demo:main", "run the whole pipeline at demo scale"),
+    "sim": ("pipeline.sim.cli:main", "step the Go1 simulation with a policy and print a summary"),
+    "bench": ("pipeline.bench:main", "run a benchmark (sim, pipeline, ppo, dynamics, planner); JSON lines"),
+    "router": ("pipeline.bus_cli:router_main", "run a Zenoh router for multi-host runs"),
+    "collect": ("collectors.main:main", "run a collector: Go1 rollouts published over Zenoh"),
+    "record": ("pipeline.recorder:main", "record transition batches from Zenoh into MCAP segments"),
+    "launch": ("pipeline.launch:main", "start a recorder and K collectors on loopback"),
+    "info": ("pipeline.archive.info:main", "summarise a run directory or MCAP file"),
+    "recover": ("pipeline.archive.recover:main", "rewrite a truncated MCAP segment from its complete chunks"),
+    "export": ("pipeline.archive.export:main", "export a run to partitioned Parquet"),
+    "train-expert": ("learners.ppo.train:main", "train the PPO expert (asymmetric actor-critic)"),
+    "eval-expert": ("learners.ppo.evaluate:main", "evaluate the PPO expert over a command sweep"),
+    "learn": ("learners.learn:main", "train dynamics variants, estimator, actuator net offline from MCAP"),
+    "eval-dynamics": ("learners.eval_dynamics:main", "evaluate dynamics variants on held-out episodes"),
+    "serve-checkpoints": ("learners.store:serve_main", "serve checkpoints over a Zenoh queryable"),
+    "plan": ("planners.service:main", "closed-loop MPPI planner service with Rerun traces"),
+    "report": ("pipeline.report:main", "write report.md and figures for a run"),
+    "view": ("pipeline.view:main", "turn MCAP recordings into a Rerun recording"),
+}
+
+
+def _usage() -> str:
+    width = max(len(name) for name in COMMANDS)
+    lines = [
+        "usage: loco <command> [options]   (loco <command> --help for its options)",
+        "",
+        "Go1 quadruped dynamics learning pipeline: collect, record, learn, plan.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Dispatch ``loco <command> ...`` to the command's ``main(argv)``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"loco: unknown command {name!r}; run `loco --help` for the list", file=sys.stderr)
+        return 2
+    target, _ = COMMANDS[name]
+    module_name, func_name = target.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name and module_name.startswith(err.name):
+            print(f"loco {name}: not available in this build ({module_name} is missing)", file=sys.stderr)
+            return 2
+        raise
+    try:
+        code = getattr(module, func_name)(rest)
+    except KeyboardInterrupt:
+        print(f"loco {name}: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

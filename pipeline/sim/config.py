@@ -1,0 +1,123 @@
+"""Frozen dataclass configs of the Go1 environment; ``default_config()`` gives the task defaults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pipeline.sim.scene import SceneConfig
+
+
+@dataclass(frozen=True)
+class ObsConfig:
+    """Which optional extras follow the paper's 42-dim observation."""
+
+    base_ang_vel: bool = False
+    """Append the IMU's base angular velocity (body frame, 3)."""
+    base_lin_vel: bool = False
+    """Append the base linear velocity (body frame, 3): privileged, not measurable on hardware."""
+
+    def extras(self) -> tuple[str, ...]:
+        """Names of the switched-on extras, in observation order."""
+        return tuple(name for name in ("base_ang_vel", "base_lin_vel") if getattr(self, name))
+
+    @property
+    def dim(self) -> int:
+        """Observation width: 12 + 12 + 3 + 12 + 3 = 42 plus 3 per extra."""
+        return 42 + 3 * len(self.extras())
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """Velocity commands sampled uniformly per env and resampled during episodes."""
+
+    vx: tuple[float, float] = (-0.5, 1.0)
+    """Forward velocity range (m/s)."""
+    vy: tuple[float, float] = (-0.3, 0.3)
+    """Lateral velocity range (m/s)."""
+    wz: tuple[float, float] = (-1.0, 1.0)
+    """Yaw-rate range (rad/s)."""
+    resample_s: float = 5.0
+    """Mean time between resamples (s); each env resamples with probability ctrl_dt/resample_s."""
+    zero_prob: float = 0.05
+    """Probability that a sampled command is zero (standing still)."""
+
+
+@dataclass(frozen=True)
+class RewardScales:
+    """Scale of each reward term (multiplied by ctrl_dt inside the env, as in legged_gym)."""
+
+    tracking_lin_vel: float = 1.5
+    tracking_ang_vel: float = 0.75
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    orientation: float = -5.0
+    base_height: float = -30.0
+    torques: float = -2e-4
+    energy: float = -1e-3
+    action_rate: float = -0.01
+    barrier: float = -0.2
+    feet_air_time: float = 0.5
+    termination: float = -10.0
+    tracking_sigma: float = 0.25
+    """Width of the exponential tracking kernels ((m/s)² and (rad/s)²)."""
+    barrier_delta: float = 0.1
+    """Relaxation point of the log barrier (fraction of the admissible margin)."""
+    max_action_rate: float = 4.0
+    """Action change per control step at which the action-rate barrier reaches zero margin."""
+    base_height_target: float = 0.27
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Optional domain randomisation; everything off by default."""
+
+    friction: tuple[float, float] | None = None
+    """Floor friction range, e.g. (0.4, 1.2)."""
+    added_mass: tuple[float, float] | None = None
+    """Mass added to the trunk (kg), e.g. (-0.5, 1.5)."""
+    push_interval_s: float | None = None
+    """Mean time between pushes (s); None disables pushes."""
+    push_force: float = 40.0
+    """Maximum horizontal push force on the trunk (N)."""
+    push_duration_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The batched Go1 locomotion task."""
+
+    num_envs: int = 16
+    """Number of robots stepped together."""
+    ctrl_dt: float = 0.02
+    """Control period (s); must be a multiple of ``scene.sim_dt``."""
+    episode_s: float = 20.0
+    """Episode length before truncation (s)."""
+    seed: int = 0
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    rewards: RewardScales = field(default_factory=RewardScales)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    init_joint_noise: float = 0.05
+    """Uniform noise on the initial joint angles (rad)."""
+    max_tilt: float = 1.0
+    """Terminate when the trunk tilts more than this from upright (rad)."""
+    min_height: float = 0.12
+    """Terminate when the trunk is lower than this (m)."""
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        n = round(self.ctrl_dt / self.scene.sim_dt)
+        if n < 1 or abs(n * self.scene.sim_dt - self.ctrl_dt) > 1e-9:
+            raise ValueError(f"ctrl_dt {self.ctrl_dt} is not a multiple of sim_dt {self.scene.sim_dt}")
+        return n
+
+    @property
+    def episode_steps(self) -> int:
+        return round(self.episode_s / self.ctrl_dt)
+
+
+def default_config(**overrides: object) -> EnvConfig:
+    """The default task, with top-level fields replaced by ``overrides``."""
+    return EnvConfig(**overrides)  # type: ignore[arg-type]

@@ -1,0 +1,56 @@
+"""The `loco` dispatcher: fast help, lazy imports, one-line errors."""
+
+import json
+import subprocess
+import sys
+
+from pipeline.cli import COMMANDS, main
+
+
+def run_loco(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_commands_without_heavy_imports() -> None:
+    code = (
+        "import sys; from pipeline.cli import main; main(['--help']); "
+        "print(sorted(m for m in ('torch', 'mujoco', 'zenoh') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip().endswith("[]"), out.stdout
+    for name in COMMANDS:
+        assert name in out.stdout
+
+
+def test_unknown_command_is_one_line_error() -> None:
+    assert main(["no-such-command"]) == 2
+    out = run_loco("no-such-command")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_bad_argument_exits_two() -> None:
+    out = run_loco("sim", "--envs", "many")
+    assert out.returncode == 2
+
+
+def test_sim_user_error_is_one_line() -> None:
+    out = run_loco("sim", "--envs", "0")
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == ["loco sim: error: --envs must be >= 1 and --seconds > 0"]
+
+
+def test_sim_runs_and_reports() -> None:
+    out = run_loco("sim", "--envs", "2", "--seconds", "1")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["falls"] == 0 and summary["mean_forward_speed"] > 0.1
+
+
+def test_bench_sim_prints_json_fields() -> None:
+    out = run_loco("bench", "sim", "--envs", "4", "--steps", "5", "--rounds", "1")
+    assert out.returncode == 0, out.stderr
+    record = json.loads(out.stdout.strip().splitlines()[-1])
+    assert record["bench"] == "sim" and record["envs"] == 4
+    assert (record["transitions_per_s"] > 0 and record["ratio"] == round(
+        record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"], 3
+    )) or abs(record["ratio"] - record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"]) < 1e-2
