@@ -15,15 +15,21 @@ class ObsConfig:
     """Append the IMU's base angular velocity (body frame, 3)."""
     base_lin_vel: bool = False
     """Append the base linear velocity (body frame, 3): privileged, not measurable on hardware."""
+    gait_phase: bool = False
+    """Append (sin, cos) of a gait clock (2) that restarts with every episode; residual policies
+    over the scripted trot read their phase from it."""
+    gait_period_s: float = 0.5
+    """Period of the gait clock (s); matches the scripted trot's default period."""
 
     def extras(self) -> tuple[str, ...]:
         """Names of the switched-on extras, in observation order."""
-        return tuple(name for name in ("base_ang_vel", "base_lin_vel") if getattr(self, name))
+        names = ("base_ang_vel", "base_lin_vel", "gait_phase")
+        return tuple(name for name in names if getattr(self, name))
 
     @property
     def dim(self) -> int:
-        """Observation width: 12 + 12 + 3 + 12 + 3 = 42 plus 3 per extra."""
-        return 42 + 3 * len(self.extras())
+        """Observation width: 12 + 12 + 3 + 12 + 3 = 42, plus 3 per velocity extra, 2 for the clock."""
+        return 42 + sum(2 if name == "gait_phase" else 3 for name in self.extras())
 
 
 @dataclass(frozen=True)

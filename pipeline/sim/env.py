@@ -122,6 +122,8 @@ class Go1BatchEnv:
         self.air_time = np.zeros((n, 4))
         self.push = np.zeros((n, 3))
         self.push_left = np.zeros(n, dtype=np.int32)
+        self.phase = np.zeros(n)
+        """Gait clock in [0, 1), advanced every control step, restarted with each episode."""
         self._next_episode = 0
         self.obs = np.zeros((n, self.obs_dim))
 
@@ -148,6 +150,7 @@ class Go1BatchEnv:
             self.qvel[i] = d.qvel
             self.cfrc[i] = d.cfrc_ext
         self.steps[ids] = 0
+        self.phase[ids] = 0.0
         self.episode_id[ids] = self._next_episode + np.arange(len(ids))
         self._next_episode += len(ids)
         self.action[ids] = 0.0
@@ -189,6 +192,9 @@ class Go1BatchEnv:
             parts.append(ang_body)
         if self.cfg.obs.base_lin_vel:
             parts.append(lin_body)
+        if self.cfg.obs.gait_phase:
+            angle = 2 * np.pi * self.phase[:, None]
+            parts += [np.sin(angle), np.cos(angle)]
         return np.concatenate(parts, axis=1)
 
     def _foot_forces(self) -> np.ndarray:
@@ -264,6 +270,7 @@ class Go1BatchEnv:
         self.action = action.copy()
         self._physics(self.action_to_target(action))
         self.steps += 1
+        self.phase = (self.phase + self.ctrl_dt / self.cfg.obs.gait_period_s) % 1.0
         gravity, lin_body, ang_body = self._base_frames(self.qpos, self.qvel)
         forces = self._foot_forces()
         contact = forces[:, :, 2] > 1.0

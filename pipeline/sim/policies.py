@@ -55,6 +55,36 @@ def leg_ik(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([abduction, thigh, knee], axis=-1)
 
 
+def trot_targets(command: np.ndarray, phase: np.ndarray, cfg: TrotConfig = TrotConfig()) -> np.ndarray:
+    """Joint targets (N, 12) of the trot for commands (N, 3) at gait phases (N,) in [0, 1).
+
+    A pure function of its inputs: residual policies call it with the phase read from the
+    observation's ``gait_phase`` extra.
+    """
+    c = cfg
+    stance_time = 0.5 * c.period_s
+    hips = go1.HIP_OFFSETS  # (4, 2)
+    v_leg_x = command[:, :1] - command[:, 2:3] * hips[None, :, 1]
+    v_leg_y = (command[:, 1:2] + command[:, 2:3] * hips[None, :, 0]) * c.lateral_gain
+    stride_x = np.clip(v_leg_x * stance_time * c.stride_gain, -c.max_stride, c.max_stride)
+    stride_y = np.clip(v_leg_y * stance_time * c.stride_gain, -c.max_stride / 2, c.max_stride / 2)
+    p = (phase[:, None] + ScriptedTrot.phase_offsets[None, :]) % 1.0  # (N, 4)
+    stance = p < 0.5
+    s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
+    # stance: foot slides from +stride/2 to -stride/2; swing: returns along a smooth curve
+    progress = np.where(stance, 0.5 - s, -0.5 + (s - np.sin(2 * np.pi * s) / (2 * np.pi)))
+    lift = np.where(stance, 0.0, c.swing_height * np.sin(np.pi * s))
+    x = stride_x * progress + c.x_offset
+    y = stride_y * progress
+    z = -c.stance_depth + lift
+    return leg_ik(x, y, z).reshape(len(command), 12)
+
+
+def phase_from_obs(obs: np.ndarray) -> np.ndarray:
+    """Gait phase (N,) in [0, 1) from the last two observation columns (sin, cos) of the clock."""
+    return (np.arctan2(obs[:, -2], obs[:, -1]) / (2 * np.pi)) % 1.0
+
+
 class ScriptedTrot:
     """An open-loop trot that follows (vx, vy, wz) commands read from the observation.
 
@@ -80,25 +110,9 @@ class ScriptedTrot:
 
     def targets(self, command: np.ndarray) -> np.ndarray:
         """Joint targets (N, 12) for commands (N, 3) at the current phase; advances the clock."""
-        c = self.cfg
-        stance_time = 0.5 * c.period_s
-        hips = go1.HIP_OFFSETS  # (4, 2)
-        v_leg_x = command[:, :1] - command[:, 2:3] * hips[None, :, 1]
-        v_leg_y = (command[:, 1:2] + command[:, 2:3] * hips[None, :, 0]) * c.lateral_gain
-        stride_x = np.clip(v_leg_x * stance_time * c.stride_gain, -c.max_stride, c.max_stride)
-        stride_y = np.clip(v_leg_y * stance_time * c.stride_gain, -c.max_stride / 2, c.max_stride / 2)
-        p = (self.phase[:, None] + self.phase_offsets[None, :]) % 1.0  # (N, 4)
-        stance = p < 0.5
-        s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
-        # stance: foot slides from +stride/2 to -stride/2; swing: returns along a smooth curve
-        progress = np.where(stance, 0.5 - s, -0.5 + (s - np.sin(2 * np.pi * s) / (2 * np.pi)))
-        lift = np.where(stance, 0.0, c.swing_height * np.sin(np.pi * s))
-        x = stride_x * progress + c.x_offset
-        y = stride_y * progress
-        z = -c.stance_depth + lift
-        joints = leg_ik(x, y, z)  # (N, 4, 3)
-        self.phase = (self.phase + self.ctrl_dt / c.period_s) % 1.0
-        return joints.reshape(len(command), 12)
+        joints = trot_targets(command, self.phase, self.cfg)
+        self.phase = (self.phase + self.ctrl_dt / self.cfg.period_s) % 1.0
+        return joints
 
     def __call__(self, obs: np.ndarray, command: np.ndarray | None = None) -> np.ndarray:
         """Actions (N, 12) for observations (N, obs_dim)."""
