@@ -1,0 +1,594 @@
+"""Python reader API of the archive: what learners call.
+
+Typical use::
+
+    run = open_run("runs/run-1")                       # a run directory or one .mcap file
+    cols = run.read_columns(["obs", "action", "next_obs", "episode_id", "collector_id"])
+    split = assign_split(cols["collector_id"], cols["episode_id"], val_frac=0.1, test_frac=0.1, seed=0)
+    train = to_torch({k: v[split == TRAIN] for k, v in cols.items() if k != "collector_id"})
+
+Segments are read through :class:`pipeline.archive.mcapio.SegmentReader`: indexed when the footer is
+there, a sequential scan otherwise (unfinished or truncated segments). ``strict=True`` (the default)
+raises a one-line :class:`ArchiveError` at the first lost data (a cut or corrupt record);
+``strict=False`` yields everything readable and records what was lost in :attr:`Run.reports`.
+Segments without a footer whose records all read cleanly (a recorder that is still running, or was
+killed right after a flush) read fine in both modes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from pipeline.archive import layout
+from pipeline.archive.errors import ArchiveError
+from pipeline.archive.mcapio import RawMessage, ReadReport, SegmentReader, is_finished
+from schemas import (
+    FIELD_NAMES,
+    BatchHeader,
+    Event,
+    RunManifest,
+    SchemaError,
+    arrow_schema,
+    decode,
+    decode_event,
+    header_of,
+)
+
+if TYPE_CHECKING:
+    import torch
+    from mcap.records import Channel
+
+__all__ = [
+    "PSEUDO_COLUMNS",
+    "TEST",
+    "TRAIN",
+    "VAL",
+    "BatchRecord",
+    "EpisodeSplit",
+    "ReadReport",
+    "Run",
+    "assign_split",
+    "episode_split",
+    "finished_segments",
+    "open_run",
+    "split_of",
+    "to_torch",
+]
+
+#: Per-row columns that :meth:`Run.read_columns` adds to the batch fields: the batch's collector id
+#: (``np.str_``), sequence number (int64) and receive time (int64 ns).
+PSEUDO_COLUMNS: tuple[str, ...] = ("collector_id", "seq", "log_time_ns")
+TRAIN, VAL, TEST = 0, 1, 2
+_SPLIT_NAMES = ("train", "val", "test")
+
+
+def open_run(path: Path | str, *, strict: bool = True) -> Run:
+    """Open a run directory (``runs/<run_id>/``) or a single ``.mcap`` segment.
+
+    A directory's segments are its files named ``<run_id>-<NNNN>.mcap``, in index order (the run id
+    comes from ``manifest.json`` when present, else from the file names). Raises
+    :class:`ArchiveError` for a path that is missing, holds no segment, or mixes run ids, and, when
+    ``strict``, for segments the manifest lists that are missing.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ArchiveError(f"{path} does not exist")
+    manifest = None
+    if path.is_dir():
+        manifest_path = path / "manifest.json"
+        if manifest_path.is_file():
+            try:
+                manifest = RunManifest.from_json(manifest_path.read_text())
+            except (SchemaError, OSError, UnicodeDecodeError) as exc:
+                raise ArchiveError(f"{manifest_path}: {exc}") from None
+        found: dict[str, list[tuple[int, Path]]] = {}
+        for file in path.glob("*.mcap"):
+            parsed = layout.parse_segment_name(file.name)
+            if parsed is not None:
+                found.setdefault(parsed[0], []).append((parsed[1], file))
+        if manifest is not None:
+            run_id = manifest.run_id
+            missing = [s for s in manifest.segments if not (path / s).is_file()]
+            if missing and strict:
+                raise ArchiveError(f"{path}: manifest lists {len(missing)} missing segment(s), first {missing[0]}")
+        elif len(found) == 1:
+            run_id = next(iter(found))
+        elif not found:
+            raise ArchiveError(f"{path} holds no MCAP segment (<run_id>-<NNNN>.mcap)")
+        else:
+            raise ArchiveError(f"{path} holds segments of several runs: {', '.join(sorted(found))}")
+        segments = tuple(file for _, file in sorted(found.get(run_id, [])))
+        if not segments:
+            raise ArchiveError(f"{path} holds no MCAP segment of run {run_id!r}")
+        return Run(path, run_id, segments, manifest, strict)
+    if path.suffix != ".mcap":
+        raise ArchiveError(f"{path} is neither a run directory nor an .mcap file")
+    parsed = layout.parse_segment_name(path.name)
+    run_id = parsed[0] if parsed else None
+    manifest_path = path.parent / "manifest.json"
+    if manifest_path.is_file():
+        try:
+            candidate = RunManifest.from_json(manifest_path.read_text())
+            if run_id in (None, candidate.run_id):
+                manifest, run_id = candidate, candidate.run_id
+        except (SchemaError, OSError, UnicodeDecodeError):
+            pass
+    return Run(path, run_id, (path,), manifest, strict)
+
+
+def finished_segments(run_dir: Path | str) -> list[Path]:
+    """The run's segments that are finished (valid footer), in index order: what a follower
+    (``--follow``) may read completely; the segment being written is left out. Cheap (37 bytes read per
+    file), so it can be polled."""
+    found = []
+    for file in Path(run_dir).glob("*.mcap"):
+        parsed = layout.parse_segment_name(file.name)
+        if parsed is not None and is_finished(file):
+            found.append((parsed, file))
+    return [file for _, file in sorted(found)]
+
+
+class BatchRecord(NamedTuple):
+    """A decoded batch with where and when it was recorded."""
+
+    segment: Path
+    header: BatchHeader
+    batch: pa.RecordBatch
+    log_time_ns: int
+    publish_time_ns: int
+
+
+class Run:
+    """A run's segments, read lazily. Create with :func:`open_run`.
+
+    Attributes:
+        path: the run directory or file given to :func:`open_run`.
+        run_id: the run id (``None`` for a lone file whose name and topics do not say).
+        segments: segment files in order.
+        manifest: the parsed ``manifest.json``, if there is one.
+        strict: see the module docstring.
+        reports: segment -> :class:`ReadReport` of the last full pass over it.
+    """
+
+    def __init__(
+        self, path: Path, run_id: str | None, segments: Sequence[Path], manifest: RunManifest | None, strict: bool
+    ) -> None:
+        self.path = path
+        self.run_id = run_id
+        self.segments: tuple[Path, ...] = tuple(segments)
+        self.manifest = manifest
+        self.strict = strict
+        self.reports: dict[Path, ReadReport] = {}
+        self._collectors: tuple[str, ...] | None = None
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r}, run_id={self.run_id!r}, segments={len(self.segments)})"
+
+    @property
+    def collectors(self) -> tuple[str, ...]:
+        """Sorted ids of the collectors with a tx or ev channel in some segment (plus those the manifest
+        names). Cheap for finished segments (their summary lists the channels); an unfinished one is
+        scanned."""
+        if self._collectors is None:
+            found = set(self.manifest.collectors) if self.manifest else set()
+            for segment in self.segments:
+                reader = SegmentReader(segment, strict=False)
+                for record in reader.records():
+                    if type(record) is RawMessage and reader.report is None and reader.statistics is not None:
+                        break  # indexed: every channel came from the summary before the first message
+                for channel in reader.channels.values():
+                    info = layout.parse_topic(channel.topic)
+                    if info is not None and info.collector_id is not None:
+                        found.add(info.collector_id)
+            self._collectors = tuple(sorted(found))
+        return self._collectors
+
+    # ------------------------------------------------------------------------------ raw access
+
+    def iter_raw(
+        self, kinds: Iterable[str] = ("tx", "ev", "quarantine"), collectors: Iterable[str] | None = None,
+        *, strict: bool | None = None,
+    ) -> Iterator[tuple[Path, layout.TopicInfo, RawMessage]]:
+        """``(segment, topic info, raw message)`` for the loco channels of the given ``kinds``, in file
+        order, segment after segment (``collectors`` filters tx/ev channels)."""
+        wanted_kinds = frozenset(kinds)
+        wanted = None if collectors is None else frozenset(collectors)
+        strict = self.strict if strict is None else strict
+
+        for segment in self.segments:
+            reader = SegmentReader(segment, strict=strict)
+            cache: dict[int, layout.TopicInfo | None] = {}
+
+            def keep(channel: Channel, cache: dict[int, layout.TopicInfo | None] = cache) -> bool:
+                info = layout.parse_topic(channel.topic)
+                if info is not None and (info.kind not in wanted_kinds or (
+                    wanted is not None and info.kind != "quarantine" and info.collector_id not in wanted
+                )):
+                    info = None
+                cache[channel.id] = info
+                return info is not None
+
+            try:
+                for channel, message in reader.messages(keep):
+                    info = cache[channel.id]
+                    assert info is not None
+                    yield segment, info, message
+            finally:
+                if reader.report is not None:  # also when strict mode raised at lost data
+                    self.reports[segment] = reader.report
+
+    def check(self) -> list[ReadReport]:
+        """Read every segment (without decoding payloads) and return the reports (never raises for
+        damaged segments; read errors are in the reports)."""
+        out = []
+        for segment in self.segments:
+            report = SegmentReader(segment, strict=False).read_report()
+            self.reports[segment] = report
+            out.append(report)
+        return out
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records (name -> key/value) of the first segment; the ``loco.run`` record has
+        ``run_id``, ``segment_index``, ``created_unix_ns``, ``config`` (JSON) and ``writer`` (JSON)."""
+        return {m.name: dict(m.metadata) for m in self._segment_records(self.segments[0], "metadata")}
+
+    def attachments(self, segment: Path | None = None) -> dict[str, bytes]:
+        """Attachments (name -> bytes) of ``segment`` (default: the first)."""
+        records = self._segment_records(segment or self.segments[0], "attachment")
+        return {a.name: a.data for a in records}
+
+    def _segment_records(self, segment: Path, kind: str) -> list[Any]:
+        from mcap.records import Attachment, Metadata
+
+        reader = SegmentReader(segment, strict=False, read_attachments=kind == "attachment")
+        want: type = Attachment if kind == "attachment" else Metadata
+        out: list[Any] = []
+        for record in reader.records():
+            if isinstance(record, want):
+                out.append(record)
+            elif type(record) is RawMessage:
+                break  # metadata and attachments come first in loco segments
+        return out
+
+    # -------------------------------------------------------------------------------- decoding
+
+    def iter_batches(self, collectors: Iterable[str] | None = None) -> Iterator[tuple[BatchHeader, pa.RecordBatch]]:
+        """Decoded transition batches ``(header, batch)`` through :func:`schemas.decode` (validated,
+        upgraded to the current version), in file order. A stored payload that fails to decode raises
+        :class:`ArchiveError` when strict and is skipped otherwise."""
+        for record in self.iter_batch_records(collectors):
+            yield record.header, record.batch
+
+    def iter_events(self, collectors: Iterable[str] | None = None) -> Iterator[Event]:
+        """Decoded events (:func:`schemas.decode_event`), in file order (bad ones as for batches)."""
+        for segment, _, message in self.iter_raw(("ev",), collectors):
+            try:
+                yield decode_event(message.data)
+            except SchemaError as exc:
+                if self.strict:
+                    raise ArchiveError(f"{segment.name}: stored event does not decode: {exc}") from None
+
+    def iter_quarantine(self) -> Iterator[layout.QuarantinedMessage]:
+        """Quarantined payloads with their source key and reason."""
+        for segment, _, message in self.iter_raw(("quarantine",)):
+            try:
+                yield layout.decode_quarantine(message.data, message.log_time)
+            except ValueError as exc:
+                if self.strict:
+                    raise ArchiveError(f"{segment.name}: bad quarantine envelope: {exc}") from None
+
+    def read_columns(
+        self, fields: Sequence[str], collectors: Iterable[str] | None = None, *, validate: bool = True
+    ) -> dict[str, np.ndarray]:
+        """Concatenate columns over every batch of the run (of ``collectors``, default all).
+
+        Args:
+            fields: names from :data:`schemas.FIELD_NAMES` and :data:`PSEUDO_COLUMNS`.
+            collectors: restrict to these collector ids.
+            validate: decode every batch with :func:`schemas.decode` (all checks). ``False`` trusts what
+                the recorder validated on the way in (and the chunk CRCs checked on the way out): header
+                and column layout are still checked, values (finite floats, ids >= 0, no nulls) are not;
+                about 4x less decoding work per batch. Payloads of an older version always get ``decode``.
+
+        Returns:
+            name -> array with ``N`` = total rows: scalar fields ``(N,)``, vector fields ``(N, width)``,
+            in file order. Arrays are freshly allocated and writable (one copy out of the decoded
+            batches, done segment by segment so memory stays near the size of the result), so
+            :func:`to_torch` shares their memory.
+
+        Raises:
+            ArchiveError: unknown field, widths that differ between batches (e.g. two ``obs_dim``), or
+                (strict) lost data.
+        """
+        fields = list(fields)
+        index = {name: i for i, name in enumerate(FIELD_NAMES)}  # decode returns FIELDS order
+        unknown = [f for f in fields if f not in FIELD_NAMES and f not in PSEUDO_COLUMNS]
+        if unknown:
+            raise ArchiveError(f"unknown column {unknown[0]!r}; columns are {', '.join(FIELD_NAMES + PSEUDO_COLUMNS)}")
+        parts: dict[str, list[np.ndarray]] = {f: [] for f in fields}
+        pending: dict[str, list[Any]] = {f: [] for f in fields}  # this segment's Arrow / numpy pieces
+        current: Path | None = None
+        for segment, header, batch, log_time, _ in self.iter_batch_records(collectors, validate=validate):
+            if segment != current:
+                _flush_parts(pending, parts)
+                current = segment
+            n = batch.num_rows
+            columns = batch.columns
+            for name in fields:
+                if name == "collector_id":
+                    pending[name].append(np.full(n, header.collector_id))
+                elif name == "seq":
+                    pending[name].append(np.full(n, header.seq, np.int64))
+                elif name == "log_time_ns":
+                    pending[name].append(np.full(n, log_time, np.int64))
+                else:
+                    pending[name].append(columns[index[name]])  # converted per segment in _flush_parts
+        _flush_parts(pending, parts)
+        out: dict[str, np.ndarray] = {}
+        for name in fields:
+            arrays = parts[name]
+            if not arrays:
+                out[name] = _empty(name)
+            elif len(arrays) == 1:
+                out[name] = arrays[0]
+            else:
+                out[name] = _concat(name, arrays)
+        return out
+
+    def iter_batch_records(
+        self, collectors: Iterable[str] | None = None, *, validate: bool = True
+    ) -> Iterator[BatchRecord]:
+        """Like :meth:`iter_batches`, with the segment and receive time of each batch.
+
+        ``validate=False`` skips :func:`schemas.decode`'s per-value checks for payloads already in the
+        current layout (see :func:`_trusted_decode`); anything else still goes through ``decode``.
+        """
+        decoder = decode if validate else _trusted_decode
+        for segment, _, message in self.iter_raw(("tx",), collectors):
+            try:
+                header, batch = decoder(message.data)
+            except SchemaError as exc:
+                if self.strict:
+                    raise ArchiveError(f"{segment.name}: stored batch does not decode: {exc}") from None
+                continue
+            yield BatchRecord(segment, header, batch, message.log_time, message.publish_time)
+
+    def episodes(self, collectors: Iterable[str] | None = None) -> pa.Table:
+        """One row per episode ``(collector_id, episode_id)`` seen in the batches, sorted by both.
+
+        Columns: ``collector_id`` (string), ``episode_id`` (int64), ``env_id`` (int32), ``transitions``
+        (int64 rows), ``first_step`` / ``last_step`` (int32), ``reward_sum`` (float64), ``terminated`` /
+        ``truncated`` (bool: some row of the episode ended it that way), ``complete`` (bool: starts at
+        step 0, has no missing step and ends terminated or truncated).
+        """
+        cols = self.read_columns(
+            ["collector_id", "episode_id", "env_id", "step", "reward", "terminated", "truncated"], collectors
+        )
+        table = pa.table({
+            "collector_id": pa.array(cols["collector_id"], pa.string()),
+            "episode_id": cols["episode_id"],
+            "env_id": cols["env_id"],
+            "step": cols["step"],
+            "reward": cols["reward"].astype(np.float64),
+            "terminated": cols["terminated"],
+            "truncated": cols["truncated"],
+        })
+        grouped = table.group_by(["collector_id", "episode_id"], use_threads=False).aggregate([
+            ("env_id", "min"), ("step", "count"), ("step", "min"), ("step", "max"), ("reward", "sum"),
+            ("terminated", "any"), ("truncated", "any"),
+        ])
+        out = pa.table({
+            "collector_id": grouped["collector_id"],
+            "episode_id": grouped["episode_id"],
+            "env_id": grouped["env_id_min"],
+            "transitions": pc.cast(grouped["step_count"], pa.int64()),
+            "first_step": grouped["step_min"],
+            "last_step": grouped["step_max"],
+            "reward_sum": grouped["reward_sum"],
+            "terminated": grouped["terminated_any"],
+            "truncated": grouped["truncated_any"],
+        })
+        contiguous = pc.and_(
+            pc.equal(out["first_step"], 0),
+            pc.equal(pc.add(pc.cast(out["last_step"], pa.int64()), 1), out["transitions"]),
+        )
+        ended = pc.or_(out["terminated"], out["truncated"])
+        out = out.append_column("complete", pc.and_(contiguous, ended))
+        return out.sort_by([("collector_id", "ascending"), ("episode_id", "ascending")])
+
+    def episode_keys(self, collectors: Iterable[str] | None = None) -> list[tuple[str, int]]:
+        """``(collector_id, episode_id)`` of every episode, sorted."""
+        table = self.episodes(collectors)
+        return list(zip(table["collector_id"].to_pylist(), table["episode_id"].to_pylist()))
+
+
+_IPC_OPTIONS = pa.ipc.IpcReadOptions(use_threads=False)
+
+
+def _trusted_decode(data: memoryview) -> tuple[BatchHeader, pa.RecordBatch]:
+    """:func:`schemas.decode` without the per-value checks, for payloads the recorder already validated.
+
+    Parses the Arrow IPC stream, the header (:func:`schemas.header_of`, which validates its fields) and
+    checks that the columns are exactly :func:`schemas.arrow_schema` of that header (names, order, types,
+    widths); anything else (an older version that needs upgrading, a layout mismatch, trailing bytes)
+    goes through :func:`schemas.decode`, which upgrades or raises :class:`SchemaError`.
+    """
+    try:
+        reader = pa.ipc.open_stream(pa.py_buffer(data), options=_IPC_OPTIONS)
+        batch = reader.read_next_batch()
+        header = header_of(batch)
+        if batch.schema.equals(arrow_schema(header), check_metadata=False):
+            return header, batch
+    except Exception:  # anything unusual: let decode say what is wrong
+        pass
+    return decode(data)
+
+
+def _column_numpy(column: pa.Array | np.ndarray) -> np.ndarray:
+    """A numpy view (numeric) or copy (bool) of one column: ``(n,)`` or ``(n, width)``.
+
+    Fixed-size lists are sliced from their child array directly: ``FixedSizeListArray.flatten()`` goes
+    through pyarrow's compute dispatch, ~10x slower for the small batches the recorder writes."""
+    if isinstance(column, np.ndarray):
+        return column
+    n = len(column)
+    if isinstance(column, pa.FixedSizeListArray):
+        width = column.type.list_size
+        flat = column.values
+        if column.offset or len(flat) != n * width:
+            flat = flat.slice(column.offset * width, n * width)
+        return flat.to_numpy(zero_copy_only=False).reshape(n, width)
+    return column.to_numpy(zero_copy_only=False)
+
+
+def _concat(name: str, arrays: list[np.ndarray]) -> np.ndarray:
+    shapes = {a.shape[1:] for a in arrays}
+    if len(shapes) > 1:
+        widths = sorted(s[0] if s else 1 for s in shapes)
+        raise ArchiveError(f"column {name!r} has different widths across batches: {widths}; filter by collector")
+    return np.concatenate(arrays)
+
+
+def _flush_parts(pending: dict[str, list[Any]], parts: dict[str, list[np.ndarray]]) -> None:
+    """Concatenate one segment's pieces into owned arrays, releasing the decompressed chunks.
+
+    Arrow pieces are concatenated by Arrow (one C++ copy per column, no per-batch Python) and the result
+    is viewed by numpy through its freshly allocated, mutable buffer, so it is writable without a
+    second copy; bool columns (bit-packed in Arrow) are unpacked into numpy bools.
+    """
+    for name, arrays in pending.items():
+        if not arrays:
+            continue
+        if isinstance(arrays[0], np.ndarray):
+            parts[name].append(_concat(name, arrays))
+        else:
+            try:
+                combined = pa.concat_arrays(arrays)
+            except (pa.ArrowInvalid, pa.ArrowTypeError):
+                parts[name].append(_concat(name, [_column_numpy(a) for a in arrays]))  # names the widths
+            else:
+                parts[name].append(_owned_numpy(combined))
+        arrays.clear()
+
+
+def _owned_numpy(array: pa.Array) -> np.ndarray:
+    """Writable numpy array over a freshly concatenated Arrow array: ``(n,)`` or ``(n, width)``."""
+    n = len(array)
+    if isinstance(array, pa.FixedSizeListArray):
+        width = array.type.list_size
+        return _owned_flat(array.values, n * width).reshape(n, width)
+    return _owned_flat(array, n)
+
+
+def _owned_flat(array: pa.Array, count: int) -> np.ndarray:
+    buffers = array.buffers()
+    if (
+        pa.types.is_boolean(array.type) or array.offset or array.null_count or count == 0
+        or len(buffers) != 2 or buffers[1] is None or not buffers[1].is_mutable
+    ):
+        return np.array(array.to_numpy(zero_copy_only=False)[:count])
+    return np.frombuffer(buffers[1], dtype=array.type.to_pandas_dtype(), count=count)
+
+
+def _empty(name: str) -> np.ndarray:
+    from schemas import FIELDS_BY_NAME
+
+    if name == "collector_id":
+        return np.zeros(0, dtype="<U1")
+    if name in ("seq", "log_time_ns"):
+        return np.zeros(0, np.int64)
+    field = FIELDS_BY_NAME[name]
+    if field.width is None:
+        return np.zeros(0, dtype=field.dtype)
+    return np.zeros((0, field.width if isinstance(field.width, int) else 0), dtype=field.dtype)
+
+
+# ------------------------------------------------------------------------------------ splits
+
+
+def split_of(collector_id: str, episode_id: int, val_frac: float, test_frac: float, seed: int = 0) -> int:
+    """:data:`TRAIN`, :data:`VAL` or :data:`TEST` for one episode.
+
+    The episode's hash ``u = blake2b(f"{seed}/{collector_id}/{episode_id}") / 2**64`` (uniform in [0, 1))
+    decides: ``u < test_frac`` -> test, ``u < test_frac + val_frac`` -> val, else train. An episode's split
+    depends only on its key, the fractions and the seed, never on which other episodes exist, so adding
+    data never moves an episode between splits; the realised fractions are approximate.
+    """
+    if not (val_frac >= 0 and test_frac >= 0 and val_frac + test_frac <= 1):
+        raise ArchiveError(f"val_frac {val_frac} and test_frac {test_frac} must be >= 0 and sum to <= 1")
+    digest = hashlib.blake2b(f"{seed}/{collector_id}/{int(episode_id)}".encode(), digest_size=8).digest()
+    u = int.from_bytes(digest, "little") / 2.0**64
+    if u < test_frac:
+        return TEST
+    if u < test_frac + val_frac:
+        return VAL
+    return TRAIN
+
+
+@dataclass(frozen=True)
+class EpisodeSplit:
+    """Disjoint, sorted episode keys ``(collector_id, episode_id)`` per split."""
+
+    train: tuple[tuple[str, int], ...]
+    val: tuple[tuple[str, int], ...]
+    test: tuple[tuple[str, int], ...]
+
+    def of(self, name: str) -> tuple[tuple[str, int], ...]:
+        """The keys of split ``"train"``, ``"val"`` or ``"test"``."""
+        return getattr(self, name)
+
+
+def episode_split(
+    episode_keys: Iterable[tuple[str, int]], val_frac: float = 0.1, test_frac: float = 0.1, seed: int = 0
+) -> EpisodeSplit:
+    """Deterministic episode-level train/val/test split by hashing each key (see :func:`split_of`)."""
+    buckets: tuple[set[tuple[str, int]], ...] = (set(), set(), set())
+    for collector_id, episode_id in episode_keys:
+        key = (str(collector_id), int(episode_id))
+        buckets[split_of(key[0], key[1], val_frac, test_frac, seed)].add(key)
+    train, val, test = (tuple(sorted(b)) for b in buckets)
+    return EpisodeSplit(train, val, test)
+
+
+def assign_split(
+    collector_ids: np.ndarray, episode_ids: np.ndarray, val_frac: float = 0.1, test_frac: float = 0.1, seed: int = 0
+) -> np.ndarray:
+    """Per-row split labels (int8: :data:`TRAIN` / :data:`VAL` / :data:`TEST`) for rows with these
+    collector and episode ids (shapes ``(N,)``); hashes each distinct episode once."""
+    collector_ids = np.asarray(collector_ids)
+    episode_ids = np.asarray(episode_ids, np.int64)
+    if collector_ids.shape != episode_ids.shape or collector_ids.ndim != 1:
+        raise ArchiveError("collector_ids and episode_ids must both have shape (N,)")
+    out = np.empty(len(episode_ids), np.int8)
+    for collector in np.unique(collector_ids):
+        rows = np.flatnonzero(collector_ids == collector)
+        unique, inverse = np.unique(episode_ids[rows], return_inverse=True)
+        labels = np.array([split_of(str(collector), int(e), val_frac, test_frac, seed) for e in unique], np.int8)
+        out[rows] = labels[inverse]
+    return out
+
+
+def to_torch(columns: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """Numeric / bool columns as torch tensors sharing memory where numpy allows (writable arrays from
+    :meth:`Run.read_columns` are shared, read-only ones copied). Raises :class:`ArchiveError` for a
+    non-numeric column (e.g. ``collector_id``: drop it or map it to ints first)."""
+    import torch
+
+    out: dict[str, torch.Tensor] = {}
+    for name, array in columns.items():
+        array = np.asarray(array)
+        if array.dtype.kind not in "biuf":
+            raise ArchiveError(f"column {name!r} has dtype {array.dtype}, which torch cannot hold")
+        if not array.flags.writeable:
+            array = array.copy()
+        out[name] = torch.from_numpy(array)
+    return out
+
