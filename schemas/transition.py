@@ -383,6 +383,12 @@ def _prepare_column(field: Field, value: object, n: int, width: int | None) -> n
 
 def _check_finite(name: str, flat: np.ndarray, width: int) -> None:
     """Raise SchemaError naming ``name`` and the first bad row if ``flat`` holds NaN or +-inf."""
+    # A float64 sum of float32/float64 finite values is finite unless it overflows (float64 input
+    # only); NaN or inf anywhere makes it non-finite. The exact element-wise check runs only then.
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = flat.sum(dtype=np.float64)
+    if np.isfinite(total):
+        return
     ok = np.isfinite(flat)
     if not ok.all():
         index = int(np.argmin(ok))
@@ -558,7 +564,11 @@ def _read_single_batch(buf: pa.Buffer) -> pa.RecordBatch:
 
 def _flat_values(column: pa.Array) -> pa.Array:
     """Flat child values of a fixed-size list column (respecting offset), zero-copy."""
-    return column.flatten() if isinstance(column, pa.FixedSizeListArray) else column
+    if isinstance(column, pa.FixedSizeListArray):
+        size = column.type.list_size
+        # slicing the child array avoids pyarrow's compute dispatch behind ``flatten()``
+        return column.values.slice(column.offset * size, len(column) * size)
+    return column
 
 
 def _check_values(batch: pa.RecordBatch, index: Mapping[str, int], fields: Sequence[Field]) -> None:
