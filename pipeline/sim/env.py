@@ -169,8 +169,9 @@ class Go1BatchEnv:
         return cmd
 
     def set_commands(self, command: np.ndarray) -> None:
-        """Override the commands of all envs, shape (N, 3) or (3,)."""
+        """Override the commands of all envs, shape (N, 3) or (3,); refreshes ``obs``."""
         self.command[:] = command
+        self.obs = self._observe()
 
     # ------------------------------------------------------------------ observation
     def _base_frames(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, ...]:
