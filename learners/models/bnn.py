@@ -1,0 +1,212 @@
+"""Baseline black-box dynamics networks (the paper's BNN, ``o_next = d_theta(o)``).
+
+* :class:`BNN`: state version, ``(q-features, qd, u) -> (dq, dqd)``; the next state is
+  ``q + dq, qd + dqd`` (delta form). Inputs and outputs are normalised with buffers set from data
+  by :meth:`BNN.set_normalization`; the loss is the MSE in normalised delta space.
+* :class:`ObsBNN`: observation version, ``(obs, action) -> obs_next`` predicting the delta.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from learners.models.base import DynamicsBatch, DynamicsModel, _std_floor
+from learners.models.mlp import MLP, check_activation
+
+
+@dataclass(frozen=True)
+class BNNConfig:
+    """Configuration of the state BNN (defaults: Go1 full state).
+
+    Attributes:
+        n_q: number of generalized coordinates.
+        n_u: input dimension (may be 0).
+        hidden: MLP hidden widths.
+        activation: MLP activation.
+        q_feature_index: indices of q fed to the network (``None`` = all); the output always
+            covers all n_q coordinates.
+        dt: control period (informational: the network predicts one period's delta).
+    """
+
+    n_q: int = 18
+    n_u: int = 12
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+    q_feature_index: tuple[int, ...] | None = None
+    dt: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.n_q < 1 or self.n_u < 0:
+            raise ValueError(f"need n_q >= 1 and n_u >= 0, got n_q={self.n_q}, n_u={self.n_u}")
+        check_activation(self.activation)
+        if self.q_feature_index is not None:
+            idx = tuple(self.q_feature_index)
+            if len(set(idx)) != len(idx) or (idx and (min(idx) < 0 or max(idx) >= self.n_q)):
+                raise ValueError(f"bad q_feature_index {idx} for n_q={self.n_q}")
+
+
+class BNN(DynamicsModel):
+    """Black-box MLP predicting the one-step state delta.
+
+    Args:
+        cfg: :class:`BNNConfig`.
+    """
+
+    variant = "bnn"
+
+    def __init__(self, cfg: BNNConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.n_q = n = cfg.n_q
+        self.n_u = cfg.n_u
+        self.dt = float(cfg.dt)
+        idx = tuple(range(n)) if cfg.q_feature_index is None else tuple(cfg.q_feature_index)
+        self._all_features = idx == tuple(range(n))
+        self.register_buffer("feat_idx", torch.tensor(idx, dtype=torch.long), persistent=False)
+        d_in = len(idx) + n + cfg.n_u
+        # normalisation (folded into the first/last layer): input over the concatenated
+        # (q-features, qd, u), output over (dq, dqd); buffers net.in_mean/in_std/out_mean/out_std
+        self.net = MLP(d_in, cfg.hidden, 2 * n, cfg.activation, in_norm=True, out_norm=True)
+
+    def _inputs(self, q: Tensor, qd: Tensor, u: Tensor) -> Tensor:
+        z = q if self._all_features else q.index_select(1, self.feat_idx)
+        return torch.cat([z, qd, u], dim=1) if u.shape[1] else torch.cat([z, qd], dim=1)
+
+    def forward(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Predicted deltas ``(dq, dqd)``, each Shape (batch, n_q), from q, qd Shape (batch, n_q)
+        and u Shape (batch, n_u)."""
+        d = self.net(self._inputs(q, qd, u))
+        return d[:, : self.n_q], d[:, self.n_q :]
+
+    def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """``(q + dq, qd + dqd)``, each Shape (batch, n_q)."""
+        dq, dqd = self(q, qd, u)
+        return q + dq, qd + dqd
+
+    def loss(self, batch: DynamicsBatch) -> Tensor:
+        """MSE between predicted and true deltas in normalised units (scalar)."""
+        target = torch.cat([batch.q_next - batch.q, batch.qd_next - batch.qd], dim=1)
+        pred = self.net(self._inputs(batch.q, batch.qd, batch.u), denormalize=False)
+        return ((target - self.net.out_mean) / self.net.out_std - pred).square().mean()
+
+    def set_normalization(self, stats: dict[str, Tensor]) -> None:
+        """Set buffers from :func:`learners.models.base.compute_stats` (keys ``q/qd/u/dq/dqd``
+        ``_mean/_std``)."""
+        with torch.no_grad():
+            def get(key: str, default: Tensor) -> Tensor:
+                return torch.as_tensor(stats[key]).to(default) if key in stats else default
+
+            n, nu = self.n_q, self.n_u
+            net = self.net
+            ones, zeros = net.out_std.new_ones(n), net.out_std.new_zeros(n)
+            qm = get("q_mean", zeros).index_select(0, self.feat_idx)
+            qs = get("q_std", ones).index_select(0, self.feat_idx)
+            parts_m = [qm, get("qd_mean", zeros), get("u_mean", zeros.new_zeros(nu))]
+            parts_s = [qs, get("qd_std", ones), get("u_std", ones.new_ones(nu))]
+            net.in_mean.copy_(torch.cat(parts_m))
+            net.in_std.copy_(torch.cat(parts_s))
+            net.out_mean.copy_(torch.cat([get("dq_mean", zeros), get("dqd_mean", zeros)]))
+            net.out_std.copy_(torch.cat([get("dq_std", ones), get("dqd_std", ones)]))
+
+
+@dataclass(frozen=True)
+class ObsBNNConfig:
+    """Configuration of the observation BNN ``d_theta(o, a) -> o_next``.
+
+    Attributes:
+        n_obs: observation width (paper's o: 12 + 12 + 3 + 12 + 3 = 42).
+        n_act: action width (0 for the paper's action-free ``d_theta(o)``).
+        hidden: MLP hidden widths.
+        activation: MLP activation.
+    """
+
+    n_obs: int = 42
+    n_act: int = 12
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        if self.n_obs < 1 or self.n_act < 0:
+            raise ValueError("need n_obs >= 1 and n_act >= 0")
+        check_activation(self.activation)
+
+
+class ObsBNN(torch.nn.Module):
+    """Observation-space baseline: ``o_next = o + d_theta(o, a)`` with normalised in/out.
+
+    Args:
+        cfg: :class:`ObsBNNConfig`.
+    """
+
+    def __init__(self, cfg: ObsBNNConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.n_obs, self.n_act = cfg.n_obs, cfg.n_act
+        d_in = cfg.n_obs + cfg.n_act
+        # normalisation buffers net.in_mean/in_std (obs, act) and net.out_mean/out_std (delta)
+        self.net = MLP(d_in, cfg.hidden, cfg.n_obs, cfg.activation, in_norm=True, out_norm=True)
+
+    def _inputs(self, obs: Tensor, action: Tensor | None) -> Tensor:
+        if self.n_act == 0:
+            return obs
+        if action is None:
+            raise ValueError("this ObsBNN needs an action")
+        return torch.cat([obs, action], dim=1)
+
+    def forward(self, obs: Tensor, action: Tensor | None = None) -> Tensor:
+        """Predicted next observation. obs Shape (batch, n_obs), action Shape (batch, n_act)
+        -> Shape (batch, n_obs)."""
+        return obs + self.net(self._inputs(obs, action))
+
+    def rollout(self, obs0: Tensor, actions: Tensor) -> Tensor:
+        """obs0 Shape (batch, n_obs), actions Shape (batch, H, n_act) -> Shape (batch, H, n_obs)."""
+        out, o = [], obs0
+        for t in range(actions.shape[1]):
+            o = self(o, actions[:, t])
+            out.append(o)
+        return torch.stack(out, 1) if out else obs0.new_zeros(obs0.shape[0], 0, self.n_obs)
+
+    def loss(self, obs: Tensor, action: Tensor | None, obs_next: Tensor) -> Tensor:
+        """MSE of the normalised delta (scalar); shapes as in :meth:`forward`."""
+        target = (obs_next - obs - self.net.out_mean) / self.net.out_std
+        return (self.net(self._inputs(obs, action), denormalize=False) - target).square().mean()
+
+    def set_normalization(self, stats: dict[str, Tensor]) -> None:
+        """Keys ``obs_mean/obs_std``, ``act_mean/act_std``, ``dobs_mean/dobs_std`` (missing keys
+        keep their current values)."""
+        with torch.no_grad():
+            net = self.net
+            m, s = net.in_mean.clone(), net.in_std.clone()
+            no = self.n_obs
+            if "obs_mean" in stats:
+                m[:no] = torch.as_tensor(stats["obs_mean"]).to(m)
+            if "obs_std" in stats:
+                s[:no] = torch.as_tensor(stats["obs_std"]).to(s)
+            if self.n_act and "act_mean" in stats:
+                m[no:] = torch.as_tensor(stats["act_mean"]).to(m)
+            if self.n_act and "act_std" in stats:
+                s[no:] = torch.as_tensor(stats["act_std"]).to(s)
+            net.in_mean.copy_(m)
+            net.in_std.copy_(s)
+            if "dobs_mean" in stats:
+                net.out_mean.copy_(torch.as_tensor(stats["dobs_mean"]).to(net.out_mean))
+            if "dobs_std" in stats:
+                net.out_std.copy_(torch.as_tensor(stats["dobs_std"]).to(net.out_std))
+
+    @staticmethod
+    def compute_stats(obs: Tensor, action: Tensor | None, obs_next: Tensor) -> dict[str, Tensor]:
+        """Statistics for :meth:`set_normalization` from Shape (N, n_obs) / (N, n_act) data."""
+        with torch.no_grad():
+            out = {
+                "obs_mean": obs.mean(0),
+                "obs_std": _std_floor(obs.std(0)),
+                "dobs_mean": (obs_next - obs).mean(0),
+                "dobs_std": _std_floor((obs_next - obs).std(0)),
+            }
+            if action is not None and action.shape[1]:
+                out["act_mean"] = action.mean(0)
+                out["act_std"] = _std_floor(action.std(0))
+            return out

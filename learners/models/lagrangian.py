@@ -1,0 +1,532 @@
+"""DeLaN-style Lagrangian dynamics network (pure torch, no nested autodiff).
+
+The network parameterises, for generalized coordinates ``q`` (n of them):
+
+* the mass matrix ``M(q) = L(q) L(q)^T + eps*I``, ``L`` lower triangular with a positive diagonal
+  (``softplus + diag_shift``), its ``n(n+1)/2`` entries from an MLP head;
+* the potential energy ``V(q)``, a scalar head on the *same* MLP trunk (fusing the two nets saves
+  a full trunk pass in every derivative below);
+* a generalized external / contact force ``F_theta(q, qd, u)`` (a separate plain MLP, full n-vector).
+
+Equations of motion (Euler-Lagrange with ``T = 1/2 qd^T M qd``)::
+
+    M(q) qdd + c(q, qd) + g(q) = B u + F_theta(q, qd, u)
+    c = Mdot qd - d/dq (1/2 qd^T M qd),      g = dV/dq
+
+Note: the paper writes the Lagrangian as ``qd^T M qd - V`` (no 1/2). We use the physically correct
+kinetic energy ``1/2 qd^T M qd``; with the 1/2 the Hessian ``d^2 L / d qd^2`` is exactly ``M``.
+
+``B`` is ``[0_{(n-n_u) x n_u}; I_{n_u}]``: the inputs drive the *last* ``n_u`` coordinates (Go1: the
+12 joints; the 6 base rows come first and are unactuated; the paper writes the blocks the other way
+round because its q puts the joints first). With ``actuated=False`` there is no ``B u`` term and
+``u`` is only a context input of ``F_theta`` (the reduced CoM model).
+
+How the derivatives are computed (no Hessians, no ``torch.func``): the trunk is
+``h_k = act(W_k h_{k-1} + b_k)``, so
+
+* ``Mdot = dM/dq . qd`` is one forward-mode (tangent) pass along ``qd``:
+  ``hdot_k = act'(a_k) * (W_k hdot_{k-1})``, then ``Ldot = head(hdot)`` and
+  ``Mdot qd = Ldot (L^T qd) + L (Ldot^T qd)``;
+* ``d/dq (1/2 qd^T M qd - V)`` is one hand-written reverse (adjoint) pass: with ``w = L^T qd``,
+  ``dT/dL_ij = qd_i w_j``; pull that and ``-1`` (for ``-V``) back through the heads and the trunk.
+
+Every step is a plain differentiable torch op, so the losses train by ordinary autograd and
+inference needs no autograd at all (run it under ``torch.no_grad()``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from learners.models.base import DynamicsBatch, DynamicsModel
+from learners.models.mlp import MLP, activate_with_grad, check_activation
+
+Solve = Literal["cholesky", "eig"]
+FORCE_INPUTS: tuple[str, ...] = ("q", "qd", "u")
+
+
+@dataclass(frozen=True)
+class LNNConfig:
+    """Configuration of a Lagrangian dynamics network (defaults: Go1 full state).
+
+    Attributes:
+        n_q: number of generalized coordinates n (Go1 full state 18, CoM model 6).
+        n_u: input dimension. If ``actuated``, u drives the last ``n_u`` coordinates (n_u <= n_q);
+            otherwise it is a context vector seen only by ``F_theta``. May be 0.
+        hidden: widths of the shared M/V trunk.
+        activation: trunk activation (needs a hand-written derivative: tanh, softplus, relu, elu,
+            silu); DeLaN uses tanh or softplus.
+        eps: ``M = L L^T + eps*I``.
+        diag_shift: ``diag(L) = softplus(raw) + diag_shift``.
+        q_feature_index: indices of q fed into the M/V trunk (and F_theta). ``None`` = all. For Go1
+            the dynamics do not depend on base x, y and yaw (indices 0, 1, 5); see
+            ``lnn.GO1_Q_FEATURE_INDEX``.
+        use_force: include the learned generalized force ``F_theta``.
+        force_hidden: widths of the F_theta MLP.
+        force_activation: activation of the F_theta MLP.
+        force_inputs: which of ``"q"``, ``"qd"``, ``"u"`` F_theta sees. Caution with ``lnn_id``: an
+            F_theta that sees ``u`` can cancel ``B u`` (zero inverse-dynamics loss with M -> eps*I),
+            so drop ``"u"`` there unless something else pins M down.
+        actuated: include ``B u`` in the equations of motion.
+        solve: forward-dynamics route: ``"cholesky"`` (``torch.linalg.cholesky`` +
+            ``cholesky_solve``) or ``"eig"`` (``M^-1 = P diag(1/lambda) P^T`` from ``eigh``).
+        dt: control period of :meth:`LagrangianDynamics.step`.
+        fd_q_weight: weight of the ``q_next`` term in the forward-dynamics loss (1 = the paper's
+            loss). Semi-implicit Euler predicts ``q' - q = dt*qd + dt^2*qdd`` while an exact
+            integration gives about ``dt*qd + dt^2/2*qdd``, so the q term pulls ``qdd`` towards half
+            its value with relative weight ``(dt*std(qdd)/std(qd))^2``; lower it when that is large.
+    """
+
+    n_q: int = 18
+    n_u: int = 12
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+    eps: float = 1e-3
+    diag_shift: float = 1e-3
+    q_feature_index: tuple[int, ...] | None = None
+    use_force: bool = True
+    force_hidden: tuple[int, ...] = (128, 128)
+    force_activation: str = "tanh"
+    force_inputs: tuple[str, ...] = FORCE_INPUTS
+    actuated: bool = True
+    solve: Solve = "cholesky"
+    dt: float = 0.02
+    fd_q_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.n_q < 1 or self.n_u < 0:
+            raise ValueError(f"need n_q >= 1 and n_u >= 0, got n_q={self.n_q}, n_u={self.n_u}")
+        if self.fd_q_weight < 0:
+            raise ValueError("fd_q_weight must be >= 0")
+        if self.actuated and self.n_u > self.n_q:
+            raise ValueError(f"actuated model needs n_u <= n_q, got n_u={self.n_u} > n_q={self.n_q}")
+        if not self.hidden:
+            raise ValueError("hidden must have at least one layer")
+        check_activation(self.activation)
+        check_activation(self.force_activation)
+        if self.solve not in ("cholesky", "eig"):
+            raise ValueError(f"solve must be 'cholesky' or 'eig', got {self.solve!r}")
+        if self.eps < 0 or self.diag_shift < 0:
+            raise ValueError("eps and diag_shift must be >= 0")
+        if self.q_feature_index is not None:
+            idx = tuple(self.q_feature_index)
+            if not idx or len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) >= self.n_q:
+                raise ValueError(f"bad q_feature_index {idx} for n_q={self.n_q}")
+        bad = set(self.force_inputs) - set(FORCE_INPUTS)
+        if bad or not self.force_inputs:
+            raise ValueError(f"force_inputs must be a non-empty subset of {FORCE_INPUTS}, got {self.force_inputs}")
+        if self.dt <= 0:
+            raise ValueError("dt must be > 0")
+
+
+def tril_indices(n: int) -> tuple[Tensor, Tensor]:
+    """Row/column indices of the packed lower triangle: the n diagonal entries first, then the
+    strictly-lower entries row by row. Each Shape (n(n+1)/2,)."""
+    diag = torch.arange(n)
+    r, c = torch.tril_indices(n, n, offset=-1)
+    return torch.cat([diag, r]), torch.cat([diag, c])
+
+
+class _Net(NamedTuple):
+    """Trunk/head outputs at q (internal).
+
+    padded: Shape (batch, n_tril + 1): the packed lower triangle of L (diagonal first, then row by
+    row) and a zero column, so that the dense L is one gather (``_dense``).
+    V: Shape (batch,) potential. ds: trunk activation derivatives, Shape (batch, width) each.
+    sig: Shape (batch, n) softplus' of the raw diagonal.
+    W1: Shape (width, m) first trunk layer with the input normalisation folded in.
+    """
+
+    padded: Tensor
+    V: Tensor
+    ds: list[Tensor]
+    sig: Tensor
+    W1: Tensor
+
+    @property
+    def packed(self) -> Tensor:
+        """Packed lower triangle of L, Shape (batch, n_tril)."""
+        return self.padded[:, :-1]
+
+
+class LagrangianDynamics(DynamicsModel):
+    """DeLaN network with forward/inverse dynamics; base class of the ``lnn_*`` variants.
+
+    Args:
+        cfg: :class:`LNNConfig`.
+
+    All public methods take batched tensors: ``q, qd, qdd: Shape (batch, n_q)``,
+    ``u: Shape (batch, n_u)``.
+    """
+
+    def __init__(self, cfg: LNNConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.n_q = n = cfg.n_q
+        self.n_u = cfg.n_u
+        self.dt = float(cfg.dt)
+        self.eps = float(cfg.eps)
+        self.diag_shift = float(cfg.diag_shift)
+        self.activation = cfg.activation
+        self.n_tril = n * (n + 1) // 2
+
+        idx = tuple(range(n)) if cfg.q_feature_index is None else tuple(cfg.q_feature_index)
+        self._all_features = idx == tuple(range(n))
+        m = len(idx)
+        self.register_buffer("feat_idx", torch.tensor(idx, dtype=torch.long), persistent=False)
+        rows, cols = tril_indices(n)
+        self.register_buffer("tril_rows", rows, persistent=False)
+        self.register_buffer("tril_cols", cols, persistent=False)
+        # dense position -> packed index (n_tril = the zero column of the padded layout)
+        dense_src = torch.full((n * n,), self.n_tril, dtype=torch.long)
+        dense_src[rows * n + cols] = torch.arange(self.n_tril)
+        self.register_buffer("dense_src", dense_src, persistent=False)
+        # 0/1 selection matrices: (v @ sel_rows)_i = sum of v_p over packed entries in row i
+        sel = torch.zeros(2, self.n_tril, n)
+        sel[0, torch.arange(self.n_tril), rows] = 1.0
+        sel[1, torch.arange(self.n_tril), cols] = 1.0
+        self.register_buffer("sel_rows", sel[0].clone(), persistent=False)
+        self.register_buffer("sel_cols", sel[1].clone(), persistent=False)
+
+        # normalisation buffers (set_normalization); the loss scales are per dimension
+        self.register_buffer("q_in_mean", torch.zeros(m))
+        self.register_buffer("q_in_std", torch.ones(m))
+        self.register_buffer("q_scale", torch.ones(n))
+        self.register_buffer("qd_scale", torch.ones(n))
+        self.register_buffer("tau_scale", torch.ones(n))
+
+        dims = [m, *cfg.hidden]
+        self.trunk = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
+        # head rows: [0, n) raw diagonal of L, [n, n_tril) strictly-lower entries, n_tril: V
+        self.head = nn.Linear(cfg.hidden[-1], self.n_tril + 1)
+
+        self.force: MLP | None = None
+        if cfg.use_force:
+            f_in = sum({"q": m, "qd": n, "u": cfg.n_u}[k] for k in cfg.force_inputs)
+            # zero output layer: the model starts conservative (F = 0)
+            # its input normalisation buffers are set by set_normalization
+            self.force = MLP(f_in, cfg.force_hidden, n, cfg.force_activation, zero_last=True, in_norm=True)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def input_matrix(self) -> Tensor:
+        """``B``: Shape (n_q, n_u) = [0; I] (zeros if not actuated)."""
+        w = self.head.weight
+        B = w.new_zeros(self.n_q, self.n_u)
+        if self.cfg.actuated and self.n_u:
+            B[self.n_q - self.n_u :] = torch.eye(self.n_u, dtype=w.dtype, device=w.device)
+        return B
+
+    def actuation(self, u: Tensor) -> Tensor:
+        """``B u``: u Shape (batch, n_u) -> Shape (batch, n_q) (zeros if not actuated)."""
+        if not self.cfg.actuated or self.n_u == 0:
+            return u.new_zeros(u.shape[0], self.n_q)
+        if self.n_u == self.n_q:
+            return u
+        return torch.nn.functional.pad(u, (self.n_q - self.n_u, 0))
+
+    def _features(self, q: Tensor) -> Tensor:
+        """Selected coordinates: Shape (batch, n_q) -> Shape (batch, m) (not normalised: the
+        normalisation is folded into the first layer, see :meth:`_first_layer`)."""
+        return q if self._all_features else q.index_select(1, self.feat_idx)
+
+    def _first_layer(self) -> tuple[Tensor, Tensor]:
+        """First trunk layer with the input normalisation folded in: ``W / std`` Shape
+        (width, m) and ``b - (W / std) mean`` Shape (width,)."""
+        lin = self.trunk[0]
+        W = lin.weight / self.q_in_std
+        return W, lin.bias - torch.mv(W, self.q_in_mean)
+
+    def _scatter_q(self, g: Tensor) -> Tensor:
+        """Gradient w.r.t. the features Shape (batch, m) -> w.r.t. q Shape (batch, n_q)."""
+        if self._all_features:
+            return g
+        return g.new_zeros(g.shape[0], self.n_q).index_copy_(1, self.feat_idx, g)
+
+    def _dense(self, padded: Tensor) -> Tensor:
+        """Padded packed triangle Shape (batch, n_tril + 1) (last column zero) -> dense lower
+        triangular Shape (batch, n, n), by one gather."""
+        n = self.n_q
+        return padded.index_select(1, self.dense_src).view(-1, n, n)
+
+    def _pad(self, packed: Tensor) -> Tensor:
+        """Packed Shape (batch, n_tril) -> padded Shape (batch, n_tril + 1)."""
+        return torch.nn.functional.pad(packed, (0, 1))
+
+    def _lt_vec(self, packed: Tensor, x_rows: Tensor) -> Tensor:
+        """``L^T x`` from the packed ``L`` and ``x`` gathered on its rows: Shape (batch, n)."""
+        return torch.mm(packed * x_rows, self.sel_cols)
+
+    def _net(self, q: Tensor) -> _Net:
+        """Trunk and heads at ``q`` Shape (batch, n_q): packed ``L``, ``V`` and what the
+        tangent/adjoint passes need."""
+        n, nt = self.n_q, self.n_tril
+        W1, b1 = self._first_layer()
+        h = self._features(q)
+        ds: list[Tensor] = []
+        for i, lin in enumerate(self.trunk):
+            W, b = (W1, b1) if i == 0 else (lin.weight, lin.bias)
+            h, d = activate_with_grad(torch.addmm(b, h, W.t()), self.activation)
+            ds.append(d)
+        out = torch.addmm(self.head.bias, h, self.head.weight.t())  # (batch, n_tril + 1)
+        raw_diag = out[:, :n].contiguous()  # elementwise ops on the strided slice are slow
+        sig = torch.sigmoid(raw_diag)  # softplus'
+        diag = nn.functional.softplus(raw_diag).add_(self.diag_shift)
+        if torch.is_grad_enabled():
+            V = out[:, nt]
+            padded = torch.cat([diag, out[:, n:nt], out.new_zeros(out.shape[0], 1)], dim=1)
+        else:  # inference: reuse the head output in place (saves copies)
+            V = out[:, nt].clone()
+            padded = out
+            padded[:, :n] = diag
+            padded[:, nt] = 0.0
+        return _Net(padded, V, ds, sig, W1)
+
+    def _tangent(self, net: _Net, qd: Tensor) -> Tensor:
+        """Forward-mode derivative ``dL/dq . qd`` (packed, Shape (batch, n_tril))."""
+        hd = self._features(qd)
+        for i, (lin, d) in enumerate(zip(self.trunk, net.ds)):
+            hd = torch.mm(hd, (net.W1 if i == 0 else lin.weight).t()).mul_(d)
+        ld = torch.mm(hd, self.head.weight[: self.n_tril].t())
+        ld[:, : self.n_q] *= net.sig
+        return ld
+
+    def _reverse(self, net: _Net, gp: Tensor | None, v_coef: float) -> Tensor:
+        """Hand-written adjoint pass: gradient w.r.t. q Shape (batch, n_q) of
+        ``sum_p gp_p * L_p + v_coef * V`` (``gp``: Shape (batch, n_tril) seed on the packed ``L``,
+        ``None`` for zero)."""
+        n, nt = self.n_q, self.n_tril
+        W = self.head.weight
+        if gp is not None:
+            gp[:, :n] *= net.sig  # through softplus
+            if v_coef != 0.0:
+                g = torch.addmm(W[nt], gp, W[:nt], alpha=1.0, beta=v_coef)
+            else:
+                g = torch.mm(gp, W[:nt])
+        else:
+            g = (v_coef * W[nt]).expand(net.ds[-1].shape[0], -1).clone()
+        # g is always a fresh matmul output here, so the activation derivative is applied in place
+        for i in range(len(self.trunk) - 1, 0, -1):
+            g = torch.mm(g.mul_(net.ds[i]), self.trunk[i].weight)
+        # (W1^T g^T)^T: faster than g @ W1 for the narrow (batch, m) output
+        g = torch.mm(net.W1.t(), g.mul_(net.ds[0]).t()).t()
+        return self._scatter_q(g)
+
+    def _kinetic(self, net: _Net, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``Mdot qd`` Shape (batch, n), ``w = L^T qd`` Shape (batch, n), and the seed
+        ``dT/dL_p = qd_{row p} w_{col p}`` Shape (batch, n_tril) for ``T = 1/2 |L^T qd|^2``."""
+        ld = self._tangent(net, qd)
+        qr = qd.index_select(1, self.tril_rows)
+        w = self._lt_vec(net.packed, qr)
+        wd = self._lt_vec(ld, qr)
+        w_c = w.index_select(1, self.tril_cols)
+        # Mdot qd = Ldot (L^T qd) + L (Ldot^T qd), both on the packed triangle, summed per row
+        mdot_qd = torch.mm(torch.addcmul(ld * w_c, net.packed, wd.index_select(1, self.tril_cols)), self.sel_rows)
+        return mdot_qd, w, qr * w_c
+
+    def _terms(self, q: Tensor, qd: Tensor) -> tuple[_Net, Tensor]:
+        """Network outputs and the bias force ``c + g = Mdot qd - d/dq (T - V)`` Shape (batch, n)."""
+        net = self._net(q)
+        mdot_qd, _w, gp = self._kinetic(net, qd)
+        return net, mdot_qd - self._reverse(net, gp, v_coef=-1.0)
+
+    def _mass_from_factor(self, L: Tensor) -> Tensor:
+        M = torch.bmm(L, L.transpose(1, 2))
+        if self.eps:
+            M.diagonal(dim1=1, dim2=2).add_(self.eps)
+        return M
+
+    def _force_input(self, q: Tensor, qd: Tensor, u: Tensor | None) -> Tensor:
+        parts = []
+        for k in self.cfg.force_inputs:
+            if k == "q":
+                parts.append(self._features(q))
+            elif k == "qd":
+                parts.append(qd)
+            else:
+                parts.append(q.new_zeros(q.shape[0], self.n_u) if u is None else u)
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+
+    # ------------------------------------------------------------------ public physics
+    def mass_factor(self, q: Tensor) -> Tensor:
+        """Lower-triangular ``L(q)`` with positive diagonal. Shape (batch, n_q, n_q)."""
+        return self._dense(self._net(q).padded)
+
+    def mass_matrix(self, q: Tensor) -> Tensor:
+        """``M(q) = L L^T + eps*I``, symmetric positive definite. Shape (batch, n_q, n_q)."""
+        return self._mass_from_factor(self.mass_factor(q))
+
+    def potential(self, q: Tensor) -> Tensor:
+        """Potential energy ``V(q)``. Shape (batch,)."""
+        return self._net(q).V
+
+    def gravity(self, q: Tensor) -> Tensor:
+        """``g(q) = dV/dq``. Shape (batch, n_q)."""
+        return self._reverse(self._net(q), None, v_coef=1.0)
+
+    def mass_matrix_dot(self, q: Tensor, qd: Tensor) -> Tensor:
+        """``Mdot = dM/dq . qd``. Shape (batch, n_q, n_q)."""
+        net = self._net(q)
+        L, Ld = self._dense(net.padded), self._dense(self._pad(self._tangent(net, qd)))
+        A = torch.bmm(Ld, L.transpose(1, 2))
+        return A + A.transpose(1, 2)
+
+    def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
+        """Coriolis/centrifugal vector ``c = Mdot qd - d/dq (1/2 qd^T M qd)``. Shape (batch, n_q)."""
+        net = self._net(q)
+        mdot_qd, _w, gp = self._kinetic(net, qd)
+        return mdot_qd - self._reverse(net, gp, v_coef=0.0)
+
+    def bias_force(self, q: Tensor, qd: Tensor) -> Tensor:
+        """``c(q, qd) + g(q)`` in one tangent + one adjoint pass. Shape (batch, n_q)."""
+        return self._terms(q, qd)[1]
+
+    def external_force(self, q: Tensor, qd: Tensor, u: Tensor | None = None) -> Tensor:
+        """Learned generalized force ``F_theta(q, qd, u)`` (zeros if ``use_force`` is off; a
+        missing ``u`` is read as zeros). Shape (batch, n_q)."""
+        if self.force is None:
+            return q.new_zeros(q.shape[0], self.n_q)
+        return self.force(self._force_input(q, qd, u))
+
+    def kinetic_energy(self, q: Tensor, qd: Tensor) -> Tensor:
+        """``T = 1/2 qd^T M qd``. Shape (batch,)."""
+        w = self._lt_vec(self._net(q).packed, qd.index_select(1, self.tril_rows))
+        return 0.5 * (w.square().sum(1) + self.eps * qd.square().sum(1))
+
+    def energy(self, q: Tensor, qd: Tensor) -> Tensor:
+        """Model energy ``1/2 qd^T M qd + V``. Shape (batch,)."""
+        net = self._net(q)
+        w = self._lt_vec(net.packed, qd.index_select(1, self.tril_rows))
+        return 0.5 * (w.square().sum(1) + self.eps * qd.square().sum(1)) + net.V
+
+    def inverse_dynamics(self, q: Tensor, qd: Tensor, qdd: Tensor, u: Tensor | None = None) -> Tensor:
+        """Generalized force the model needs for ``qdd``: ``tau = M qdd + c + g - F_theta``.
+
+        Training target: ``B u`` (so ``B u - tau`` is the residual). ``u`` is only used as an
+        input of ``F_theta`` (zeros if omitted). Returns Shape (batch, n_q).
+        """
+        net, bias = self._terms(q, qd)
+        v = self._lt_vec(net.packed, qdd.index_select(1, self.tril_rows))  # L^T qdd
+        m_qdd = torch.mm(net.packed * v.index_select(1, self.tril_cols), self.sel_rows)  # L L^T qdd
+        tau = torch.add(m_qdd, qdd, alpha=self.eps) + bias
+        if self.force is not None:
+            tau = tau - self.external_force(q, qd, u)
+        return tau
+
+    def solve_mass(self, L: Tensor, rhs: Tensor, route: Solve | None = None) -> Tensor:
+        """Solve ``(L L^T + eps*I) x = rhs`` for x. L Shape (batch, n, n), rhs Shape (batch, n).
+
+        ``"cholesky"``: ``torch.linalg.cholesky`` + two triangular solves (``cholesky_solve``);
+        with ``eps == 0`` the
+        factorisation is skipped because ``L`` (positive diagonal) already is M's Cholesky factor.
+        ``"eig"``: ``M^-1 = P diag(1/lambda) P^T`` from ``torch.linalg.eigh``.
+        """
+        route = route or self.cfg.solve
+        if route == "cholesky":
+            C = L if self.eps == 0.0 else torch.linalg.cholesky(self._mass_from_factor(L))
+            # cholesky_solve as two triangular solves (the same math; faster for small batched C)
+            y = torch.linalg.solve_triangular(C, rhs.unsqueeze(2), upper=False)
+            return torch.linalg.solve_triangular(C.transpose(1, 2), y, upper=True).squeeze(2)
+        if route == "eig":
+            lam, P = torch.linalg.eigh(self._mass_from_factor(L))
+            y = torch.bmm(rhs.unsqueeze(1), P).squeeze(1) / lam  # Lambda^-1 P^T rhs
+            return torch.bmm(P, y.unsqueeze(2)).squeeze(2)
+        raise ValueError(f"unknown solve route {route!r}")
+
+    def forward_dynamics(self, q: Tensor, qd: Tensor, u: Tensor, route: Solve | None = None) -> Tensor:
+        """``qdd`` solving ``M qdd = B u + F_theta - c - g``.
+
+        Args:
+            q: Shape (batch, n_q).
+            qd: Shape (batch, n_q).
+            u: Shape (batch, n_u).
+            route: ``"cholesky"`` or ``"eig"``; default ``cfg.solve``.
+
+        Returns:
+            qdd: Shape (batch, n_q).
+        """
+        net, bias = self._terms(q, qd)
+        rhs = self.actuation(u) - bias
+        if self.force is not None:
+            rhs = rhs + self.external_force(q, qd, u)
+        return self.solve_mass(self._dense(net.padded), rhs, route)
+
+    def forward(self, q: Tensor, qd: Tensor, u: Tensor) -> Tensor:
+        """Alias of :meth:`forward_dynamics` (``qdd``, Shape (batch, n_q))."""
+        return self.forward_dynamics(q, qd, u)
+
+    def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Semi-implicit Euler: ``qd' = qd + qdd*dt``, ``q' = q + qd'*dt``. Shapes (batch, n_q)."""
+        qdd = self.forward_dynamics(q, qd, u)
+        qd_next = qd + qdd * self.dt
+        return q + qd_next * self.dt, qd_next
+
+    # ------------------------------------------------------------------ losses
+    def fd_loss(self, batch: DynamicsBatch) -> Tensor:
+        """Forward-dynamics loss: per-dimension normalised MSE of the integrated next state,
+        ``w * mean(((q' - q_next)/q_scale)^2) + mean(((qd' - qd_next)/qd_scale)^2)`` with
+        ``w = cfg.fd_q_weight`` (scales from ``set_normalization``: std of ``q_next - q`` and
+        ``qd_next - qd``)."""
+        q_next, qd_next = self.step(batch.q, batch.qd, batch.u)
+        eqd = (qd_next - batch.qd_next) / self.qd_scale
+        loss = eqd.square().mean()
+        if self.cfg.fd_q_weight:
+            eq = (q_next - batch.q_next) / self.q_scale
+            loss = loss + self.cfg.fd_q_weight * eq.square().mean()
+        return loss
+
+    def id_loss(self, batch: DynamicsBatch) -> Tensor:
+        """Inverse-dynamics loss ``mean(((B u - tau_pred)/tau_scale)^2)`` with ``tau_pred`` from
+        :meth:`inverse_dynamics` at ``batch.qdd`` or the finite difference ``(qd_next - qd)/dt``."""
+        qdd = batch.qdd_or_fd(self.dt)
+        tau = self.inverse_dynamics(batch.q, batch.qd, qdd, batch.u)
+        return ((self.actuation(batch.u) - tau) / self.tau_scale).square().mean()
+
+    def loss(self, batch: DynamicsBatch) -> Tensor:
+        """Default training loss: :meth:`fd_loss`."""
+        return self.fd_loss(batch)
+
+    def set_normalization(self, stats: dict[str, Tensor]) -> None:
+        """Copy statistics (from :func:`learners.models.base.compute_stats`) into the buffers.
+
+        Uses, when present: ``q_mean/q_std`` (trunk and F_theta q input, the selected features),
+        ``qd_mean/qd_std`` and ``u_mean/u_std`` (F_theta inputs), ``dq_std/dqd_std`` (forward-
+        dynamics loss scales ``q_scale/qd_scale``), ``tau_std`` (inverse-dynamics loss scale).
+        Missing keys leave the buffer unchanged.
+        """
+        with torch.no_grad():
+            def put(buf: Tensor, key: str, index: Tensor | None = None) -> None:
+                if key in stats:
+                    v = torch.as_tensor(stats[key]).to(buf)
+                    buf.copy_(v if index is None else v.index_select(0, index))
+
+            put(self.q_in_mean, "q_mean", self.feat_idx)
+            put(self.q_in_std, "q_std", self.feat_idx)
+            if self.force is not None:  # F_theta input: the concatenation in cfg.force_inputs order
+                start = 0
+                for k in self.cfg.force_inputs:
+                    width = {"q": len(self.feat_idx), "qd": self.n_q, "u": self.n_u}[k]
+                    sl = slice(start, start + width)
+                    index = self.feat_idx if k == "q" else None
+                    put(self.force.in_mean[sl], f"{k}_mean", index)
+                    put(self.force.in_std[sl], f"{k}_std", index)
+                    start += width
+            put(self.q_scale, "dq_std")
+            put(self.qd_scale, "dqd_std")
+            put(self.tau_scale, "tau_std")
+
+    def extra_repr(self) -> str:
+        return f"n_q={self.n_q}, n_u={self.n_u}, solve={self.cfg.solve!r}, dt={self.dt}"
+
+
+def num_params(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+__all__ = ["LNNConfig", "LagrangianDynamics", "Solve", "num_params", "tril_indices"]
