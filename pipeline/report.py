@@ -1,0 +1,321 @@
+"""``loco report runs/<id>``: ``report.md`` with figures and tables from what the pipeline wrote.
+
+Reads the run's ``manifest.json`` (data provenance), ``eval/eval.json`` (``loco eval-dynamics``),
+the training ``metrics.csv`` of every checkpoint under ``checkpoints/`` and ``plan/plan_*.json``
+(``loco plan``), and writes under ``<run>/report/``:
+
+* ``dynamics_loss.png``: normalised validation dynamics loss against iterations (log scale);
+* ``prediction_error.png``: k-step open-loop prediction error against the horizon;
+* ``controller_hz.png``: controller frequency per variant as a candle plot (min, quartiles, max);
+* ``sample_efficiency.png``: validation error against training transitions (if measured);
+* ``planner_tracking.png``: tracking RMSE per variant;
+* ``report.md``: every metric as mean ± std over seeds, the claims checked, the data manifest.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from tyro.conf import Positional
+
+from pipeline.cliutil import entry_point, parse
+from pipeline.errors import UserError
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Write report.md and figures for a run directory."""
+
+    run: Positional[Path]
+    """The run directory (``runs/<id>``)."""
+    out: Path | None = None
+    """Output directory (default ``<run>/report``)."""
+
+
+def _mean_std(values: Iterable[float]) -> tuple[float, float, int]:
+    arr = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return float("nan"), float("nan"), 0
+    return float(arr.mean()), float(arr.std(ddof=0)), int(arr.size)
+
+
+def fmt(mean: float, std: float, n: int) -> str:
+    """``mean ± std (n)`` with a sensible number of digits."""
+    if n == 0 or not math.isfinite(mean):
+        return "n/a"
+    return f"{mean:.3g} ± {std:.2g}" + (f" (n={n})" if n > 1 else "")
+
+
+def _read_csv(path: Path) -> list[dict[str, float]]:
+    with path.open() as fh:
+        rows = []
+        for row in csv.DictReader(fh):
+            parsed = {}
+            for k, v in row.items():
+                try:
+                    parsed[k] = float(v)
+                except (TypeError, ValueError):
+                    continue
+            rows.append(parsed)
+        return rows
+
+
+def _training_curves(ckpt_root: Path) -> dict[str, list[list[dict[str, float]]]]:
+    """variant -> list of metrics.csv rows, one list per trained checkpoint (seed)."""
+    curves: dict[str, list[list[dict[str, float]]]] = defaultdict(list)
+    if not ckpt_root.is_dir():
+        return curves
+    for metrics in sorted(ckpt_root.glob("*/*/metrics.csv")):
+        rows = _read_csv(metrics)
+        if rows:
+            curves[metrics.parent.parent.name].append(rows)
+    return curves
+
+
+DYNAMICS_VARIANTS = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
+
+
+def _fig_dynamics_loss(curves: dict[str, list[list[dict[str, float]]]], path: Path) -> bool:
+    """Left: each variant's validation loss over its initial value (the paper's figure, log scale).
+    Right: the one-step normalised state error, which means the same for every variant."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    drawn = False
+    for ci, variant in enumerate(DYNAMICS_VARIANTS):
+        for i, rows in enumerate(curves.get(variant, [])):
+            it = np.array([r.get("iteration", j) for j, r in enumerate(rows)])
+            for ax, key, normalise in ((axes[0], "val_loss", True), (axes[1], "val_state_err", False)):
+                y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+                if not np.isfinite(y).any():
+                    continue
+                if normalise:
+                    if not np.isfinite(y[0]) or y[0] == 0:
+                        continue
+                    y = np.abs(y) / abs(y[0])
+                ax.plot(it, y, color=f"C{ci}", alpha=0.8, label=variant if i == 0 else None)
+                drawn = True
+    for ax, title in ((axes[0], "validation loss / initial"), (axes[1], "one-step state error (normalised)")):
+        ax.set_yscale("log")
+        ax.set_xlabel("iteration")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+        if drawn:
+            ax.legend()
+    fig.suptitle("Dynamics training on the archive (validation episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return drawn
+
+
+def _fig_prediction_error(kstep: list[dict[str, Any]], path: Path) -> bool:
+    by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for row in kstep:
+        value = row.get("base_pos_err")
+        if value is not None and math.isfinite(value):
+            by[row["variant"]][row["k"]].append(value)
+    if not by:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for variant, ks in sorted(by.items()):
+        k = sorted(ks)
+        mean = np.array([np.mean(ks[x]) for x in k])
+        std = np.array([np.std(ks[x]) for x in k])
+        ax.errorbar(k, mean, yerr=std, marker="o", capsize=3, label=variant)
+    ax.set_yscale("log")
+    ax.set_xlabel("prediction horizon k (steps of 0.02 s)")
+    ax.set_ylabel("base position error (m)")
+    ax.set_title("Open-loop prediction error on held-out episodes")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _fig_candles(plans: dict[str, dict[str, Any]], path: Path) -> bool:
+    data, labels = [], []
+    for variant, detail in sorted(plans.items()):
+        control = np.asarray(detail.get("control_s", []), dtype=float)
+        control = control[control > 0]
+        if control.size:
+            data.append(1.0 / control)
+            labels.append(variant)
+    if not data:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.boxplot(data, whis=(0, 100), showfliers=False)
+    ax.set_xticks(range(1, len(labels) + 1), labels)
+    ax.axhline(50.0, color="gray", linestyle="--", linewidth=1, label="50 Hz (ctrl_dt)")
+    ax.set_yscale("log")
+    ax.set_ylabel("controller frequency (Hz)")
+    ax.set_title("Controller frequency per step (min, quartiles, max)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _fig_sample_efficiency(rows: list[dict[str, Any]], path: Path) -> bool:
+    by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for row in rows:
+        err = row.get("val_state_err", row.get("one_step_err"))
+        if err is not None and math.isfinite(err):
+            by[row["variant"]][row.get("transitions", row.get("size"))].append(err)
+    if not by:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for variant, sizes in sorted(by.items()):
+        n = sorted(sizes)
+        ax.plot(n, [np.mean(sizes[x]) for x in n], marker="o", label=variant)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("training transitions")
+    ax.set_ylabel("one-step test error (normalised)")
+    ax.set_title("Sample efficiency")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _fig_tracking(records: dict[str, dict[str, Any]], path: Path) -> bool:
+    if not records:
+        return False
+    names = sorted(records)
+    lin = [records[n].get("rmse_lin_vel_xy", float("nan")) for n in names]
+    yaw = [records[n].get("rmse_yaw_rate", float("nan")) for n in names]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.bar(x - 0.2, lin, width=0.4, label="linear velocity RMSE (m/s)")
+    ax.bar(x + 0.2, yaw, width=0.4, label="yaw-rate RMSE (rad/s)")
+    ax.set_xticks(x, names)
+    ax.set_title("Closed-loop tracking per variant")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def _git_rev() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def build_report(run: Path, out: Path) -> dict[str, Any]:
+    """Write ``report.md`` and the figures; returns a summary with the figure list and key numbers."""
+    if not run.is_dir():
+        raise UserError(f"{run}: not a run directory")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = json.loads((run / "manifest.json").read_text()) if (run / "manifest.json").exists() else {}
+    eval_path = run / "eval" / "eval.json"
+    ev = json.loads(eval_path.read_text()) if eval_path.exists() else {}
+    plans: dict[str, dict[str, Any]] = {}
+    for path in sorted((run / "plan").glob("plan_*.json")):
+        detail = json.loads(path.read_text())
+        record = detail.get("record", detail)
+        plans[record.get("variant", path.stem)] = detail
+    curves = _training_curves(run / "checkpoints")
+    figures = {}
+    for name, drawn in (
+        ("dynamics_loss.png", _fig_dynamics_loss(curves, out / "dynamics_loss.png")),
+        ("prediction_error.png", _fig_prediction_error(ev.get("kstep", []), out / "prediction_error.png")),
+        ("controller_hz.png", _fig_candles(plans, out / "controller_hz.png")),
+        ("sample_efficiency.png", _fig_sample_efficiency(ev.get("sample_efficiency", []),
+                                                         out / "sample_efficiency.png")),
+        ("planner_tracking.png", _fig_tracking({k: v.get("record", v) for k, v in plans.items()},
+                                               out / "planner_tracking.png")),
+    ):
+        figures[name] = drawn
+    md = [f"# loco report: {run.name}", "", f"git revision {_git_rev()}; generated by `loco report {run}`.", ""]
+    md += ["## Data", ""]
+    accounts = manifest.get("collectors", {})
+    rows = [[cid, str(a.get("transitions", "")), str(a.get("received", "")), str(a.get("recovered", "")),
+             str(a.get("missing", "")), str(a.get("quarantined", "")), str(a.get("lost", ""))]
+            for cid, a in sorted(accounts.items())]
+    if rows:
+        md.append(_table(["collector", "transitions", "batches", "recovered", "missing", "quarantined", "lost"], rows))
+    md += ["", f"ctrl_dt {manifest.get('ctrl_dt', 'n/a')} s, sim_dt {manifest.get('sim_dt', 'n/a')} s, "
+           f"segments {len(manifest.get('segments', []))}, data hash `{ev.get('data_hash', 'n/a')}`; "
+           f"train/test transitions {ev.get('train_transitions', 'n/a')}/{ev.get('test_transitions', 'n/a')}.", ""]
+    md += ["## Dynamics models (held-out episodes)", ""]
+    kstep = ev.get("kstep", [])
+    ks = sorted({row["k"] for row in kstep})
+    variants = sorted({row["variant"] for row in kstep})
+    for metric, label in (("base_pos_err", "base position error (m)"), ("state_err", "normalised state error")):
+        rows = []
+        for v in variants:
+            rows.append([v] + [fmt(*_mean_std(r.get(metric) for r in kstep if r["variant"] == v and r["k"] == k))
+                               for k in ks])
+        if rows:
+            md += [f"k-step {label}, mean ± std over seeds:", "",
+                   _table(["variant"] + [f"k={int(k)}" for k in ks], rows), ""]
+    physics = ev.get("physics", [])
+    if physics:
+        rows = []
+        for v in sorted({r["variant"] for r in physics}):
+            sel = [r for r in physics if r["variant"] == v]
+            rows.append([v] + [fmt(*_mean_std(r.get(m) for r in sel)) for m in
+                               ("mass_rel_frob", "spd_fraction", "energy_residual_rms", "true_energy_residual_rms")])
+        md += ["Physical consistency (learned M(q) against MuJoCo's, energy balance over one step):", "",
+               _table(["variant", "M rel. error", "SPD share", "energy residual (J)", "MuJoCo residual (J)"], rows),
+               ""]
+    claims = ev.get("claims", {})
+    if claims:
+        md += ["Claims of the paper, checked on this data:", ""]
+        for name, claim in claims.items():
+            md.append(f"- `{name}`: {'holds' if claim.get('holds') else 'does not hold'} "
+                      f"({json.dumps({k: v for k, v in claim.items() if k != 'holds'}, default=str)})")
+        md.append("")
+    md += ["## Planner (closed loop in MuJoCo)", ""]
+    keys = ("rmse_lin_vel_xy", "rmse_yaw_rate", "fall_rate", "return_mean", "median_hz", "p25_hz", "p75_hz",
+            "min_hz", "max_hz")
+    rows = []
+    for variant, detail in sorted(plans.items()):
+        rec = detail.get("record", detail)
+        rows.append([variant, str(rec.get("preset", "")), str(rec.get("weights", ""))]
+                    + [f"{rec[k]:.3f}" if isinstance(rec.get(k), (int, float)) else "n/a" for k in keys])
+    if rows:
+        md.append(_table(["variant", "preset", "weights", *keys], rows))
+    md += ["", "## Figures", ""]
+    for name, drawn in figures.items():
+        md.append(f"![{name}]({name})" if drawn else f"- {name}: no data for this figure in this run")
+    md.append("")
+    (out / "report.md").write_text("\n".join(md))
+    return {"report": str(out / "report.md"), "figures": [n for n, d in figures.items() if d],
+            "missing": [n for n, d in figures.items() if not d]}
+
+
+@entry_point("loco report")
+def main(argv: list[str]) -> int:
+    """Write the report and print its location as JSON."""
+    cfg = parse(ReportConfig, argv, "loco report")
+    summary = build_report(cfg.run, cfg.out or cfg.run / "report")
+    print(json.dumps(summary))
+    return 0
