@@ -1,0 +1,237 @@
+"""``loco collect``: batched Go1 rollouts published over Zenoh as transition batches.
+
+One process steps ``--envs`` robots with a policy, packs ``--batch`` control steps (``batch x envs``
+rows) per message and publishes them on ``loco/<run>/tx/<collector>`` with ``seq`` 0, 1, 2, ...
+(see :mod:`collectors.publisher`). It stops after ``--transitions`` rows or ``--seconds`` of wall
+time, or on SIGINT / SIGTERM, always flushing: the partial batch is published, then the stop event
+(with ``last_seq`` and totals), then it lingers ``--linger-s`` seconds so a recorder can still fetch
+missed batches from its cache. The last stdout line is a JSON summary of what it published.
+
+Example::
+
+    loco collect --run-id demo --collector-id c0 --envs 4 --policy scripted --transitions 20000
+"""
+
+from __future__ import annotations
+
+import contextlib
+import faulthandler
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import tyro
+
+from collectors.batcher import Batcher
+from collectors.policies import PolicyKind, load_policy
+from collectors.publisher import CollectorBus, PublishConfig
+from pipeline.bus import BusConfig, open_session
+from pipeline.cliutil import entry_point, parse
+from pipeline.errors import UserError
+from schemas import ID_PATTERN
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Run a collector: Go1 rollouts published over Zenoh."""
+
+    run_id: str = "dev"
+    """Run id (key expressions ``loco/<run_id>/...``; directory of the recording)."""
+    collector_id: str = "c0"
+    """This collector's id, unique within the run."""
+    envs: int = 4
+    """Robots simulated together."""
+    policy: PolicyKind = "scripted"
+    """Which policy drives the robots: the PPO expert checkpoint, the scripted trot or random actions."""
+    checkpoint: Path | None = None
+    """Expert checkpoint directory (default: the learner's checkpoints/expert/latest)."""
+    noise: float = 0.0
+    """Std of Gaussian exploration noise added to each action (the noiseless one goes to policy_action)."""
+    batch: int = 64
+    """Control steps per published message (a message holds batch x envs rows)."""
+    transitions: int | None = None
+    """Stop after this many rows (rounded up to whole steps of all envs)."""
+    seconds: float | None = None
+    """Stop after this much wall time (s)."""
+    seed: int = 0
+    """Seeds the env, the random policy and the noise."""
+    episode_s: float = 20.0
+    """Episode length before truncation (s of sim time)."""
+    heartbeat_s: float = 1.0
+    """Period of heartbeat events (s)."""
+    linger_s: float = 2.0
+    """After the stop event, keep the session (and the cache) up this long (s) for late recoveries."""
+    publish: Annotated[PublishConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PublishConfig)
+    bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
+
+
+class _StopFlag:
+    """Set by SIGINT / SIGTERM; the second signal also cuts the linger short."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signals = 0
+        self.hard = threading.Event()
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signals += 1
+        self.event.set()
+        if self.signals > 1:
+            self.hard.set()
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self)
+            signal.signal(signal.SIGTERM, self)
+
+
+def _check(cfg: CollectConfig) -> None:
+    for name in ("run_id", "collector_id"):
+        if not ID_PATTERN.fullmatch(getattr(cfg, name)):
+            raise UserError(f"--{name.replace('_', '-')} {getattr(cfg, name)!r} must match {ID_PATTERN.pattern}")
+    if cfg.envs < 1 or cfg.batch < 1:
+        raise UserError("--envs and --batch must be >= 1")
+    if cfg.transitions is not None and cfg.transitions < 1:
+        raise UserError("--transitions must be >= 1")
+    if cfg.seconds is not None and cfg.seconds <= 0:
+        raise UserError("--seconds must be > 0")
+    if cfg.linger_s < 0 or cfg.heartbeat_s <= 0:
+        raise UserError("--linger-s must be >= 0 and --heartbeat-s > 0")
+    if cfg.publish.cache_depth < 1 or cfg.publish.queue_size < 1:
+        raise UserError("--cache-depth and --queue-size must be >= 1")
+
+
+def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]:
+    """Run the collector until done; returns the summary that ``main`` prints."""
+    from pipeline.sim.config import EnvConfig
+    from pipeline.sim.env import Go1BatchEnv
+
+    _check(cfg)
+    stop = stop or _StopFlag()
+    policy = load_policy(cfg.policy, cfg.checkpoint, cfg.envs, cfg.noise, cfg.seed)
+    env_cfg = EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s)
+    if policy.info.obs_config is not None:
+        env_cfg = EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s, obs=policy.info.obs_config)
+    env = Go1BatchEnv(env_cfg)
+    reward_terms = tuple(env.reward_terms)
+    batcher = Batcher(cfg.envs, cfg.batch, env.obs_dim, len(reward_terms))
+    steps_wanted = None if cfg.transitions is None else -(-cfg.transitions // cfg.envs)
+
+    session = open_session(cfg.bus)
+    bus: CollectorBus | None = None
+    reason = "done"
+    episodes = 0
+    steps = 0
+    t_start = time.perf_counter()
+    try:
+        bus = CollectorBus(
+            session, cfg.run_id, cfg.collector_id, env.obs_dim, policy.policy_id, reward_terms, cfg.publish
+        )
+        bus.event("start", {
+            "envs": cfg.envs, "policy_id": policy.policy_id, "batch_steps": cfg.batch, "obs_dim": env.obs_dim,
+            "obs_extras": list(env_cfg.obs.extras()), "ctrl_dt": env.ctrl_dt, "sim_dt": env_cfg.scene.sim_dt,
+            "reward_terms": list(reward_terms), "seed": cfg.seed, "noise": cfg.noise, "episode_s": cfg.episode_s,
+            "checkpoint": str(policy.info.checkpoint) if policy.info.checkpoint else None,
+            "pid": os.getpid(), "host": socket.gethostname(),
+        })
+        obs = env.reset()
+        policy.reset()
+        returns = np.zeros(cfg.envs)
+        next_heartbeat = time.monotonic() + cfg.heartbeat_s
+        deadline = None if cfg.seconds is None else time.monotonic() + cfg.seconds
+        while True:
+            if stop.event.is_set():
+                reason = "signal"
+                break
+            if steps_wanted is not None and steps >= steps_wanted:
+                break
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            action, clean = policy.act(obs)
+            out = env.step(action)
+            obs = env.obs
+            steps += 1
+            batcher.add(out, clean)
+            returns += out.reward
+            done = np.flatnonzero(out.terminated | out.truncated)
+            if len(done):
+                policy.reset(done)
+                for i in done:
+                    bus.event("episode_end", {
+                        "env_id": int(i), "episode_id": int(out.episode_id[i]), "length": int(out.step[i]) + 1,
+                        "return": float(returns[i]),
+                        "reason": "terminated" if out.terminated[i] else "truncated",
+                    })
+                returns[done] = 0.0
+                episodes += len(done)
+            if batcher.full:
+                bus.submit(batcher.take())
+            now = time.monotonic()
+            if now >= next_heartbeat:
+                next_heartbeat = now + cfg.heartbeat_s
+                elapsed = time.perf_counter() - t_start
+                bus.event("heartbeat", {
+                    "last_seq": bus.stats.last_seq, "transitions": bus.stats.transitions,
+                    "batches": bus.stats.batches, "episodes": episodes, "steps": steps,
+                    "transitions_per_s": round(steps * cfg.envs / max(elapsed, 1e-9), 1), "queued": bus.queued,
+                })
+        if batcher.rows:
+            bus.submit(batcher.take())
+        bus.flush()
+        if bus.error is not None:
+            raise RuntimeError(f"publishing failed: {bus.error}") from bus.error
+    except BaseException as err:
+        reason = "error"
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.event("error", {"message": f"{type(err).__name__}: {err}"[:500]})
+        raise
+    finally:
+        if bus is not None:
+            bus.flush()
+            elapsed = time.perf_counter() - t_start
+            stats = bus.stats
+            with contextlib.suppress(Exception):
+                bus.event("stop", {"last_seq": stats.last_seq, "transitions": stats.transitions, "reason": reason})
+            if reason != "error":
+                stop.hard.wait(cfg.linger_s)
+            bus.close()
+        session.close()
+    stats = bus.stats
+    return {
+        "collector": cfg.collector_id,
+        "run_id": cfg.run_id,
+        "policy_id": policy.policy_id,
+        "transitions": stats.transitions,
+        "batches": stats.batches,
+        "last_seq": stats.last_seq,
+        "episodes": episodes,
+        "dropped_rows": stats.dropped_rows,
+        "seconds": round(elapsed, 3),
+        "transitions_per_s": round(stats.transitions / max(elapsed, 1e-9), 1),
+        "reason": reason,
+    }
+
+
+@entry_point("loco collect")
+def main(argv: list[str]) -> int:
+    """``loco collect``: prints one JSON summary line on stdout."""
+    cfg = parse(CollectConfig, argv, "loco collect", description=__doc__.split("\n\n")[0])
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>` dumps stacks
+    stop = _StopFlag()
+    stop.install()
+    summary = collect(cfg, stop)
+    print(json.dumps(summary), flush=True)
+    return 0 if summary["reason"] != "error" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

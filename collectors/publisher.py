@@ -1,0 +1,291 @@
+"""The Zenoh side of a collector: batches, events and liveliness, published off the sim thread.
+
+* Transition batches go to ``loco/<run>/tx/<collector>`` through a ``zenoh.ext`` advanced publisher:
+  reliable, ``CongestionControl.BLOCK``, a cache of the last ``cache_depth`` batches (a late or
+  restarted recorder fetches them as history), sample-miss detection with a periodic heartbeat (the
+  recorder notices and re-requests missed batches), and publisher detection (a recorder discovers
+  the publisher and queries its cache as soon as it appears).
+* Events (start, episode_end, heartbeat, stop, error) go to ``loco/<run>/ev/<collector>`` through
+  another advanced publisher with its own cache, so a late recorder also gets the stop event.
+* A liveliness token ``loco/<run>/alive/<collector>`` lives as long as the session.
+* A queryable ``loco/<run>/replay/<collector>?first=A;last=B`` re-sends the batches with ``A <= seq <= B``
+  still in a ring of the last ``cache_depth`` batches: the recorder's fallback for gaps that Zenoh's
+  history and recovery did not fill (seen when a recorder restarts while routes are still settling).
+
+The sim thread calls :meth:`CollectorBus.submit` with filled columns; a background thread assigns
+``seq`` (0, 1, 2, ... strictly increasing), builds and encodes the batch and publishes it. The queue
+between them is bounded, so a slow network blocks the sim instead of growing memory.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import contextlib
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+from zenoh import ext
+
+from pipeline.bus import alive_key, ev_key, replay_key, tx_key
+from schemas import FIELDS, BatchHeader, Event, SchemaError, build_batch, encode, encode_event
+
+ARROW_ENCODING = "application/vnd.apache.arrow.stream"
+MAX_REPLAY = 1024
+"""Most batches sent back for one replay query."""
+EVENT_ENCODING = "application/json"
+
+
+@dataclass(frozen=True)
+class PublishConfig:
+    """How the collector publishes (all counts are messages)."""
+
+    cache_depth: int = 256
+    """Batches kept in the publisher's cache for late / restarted recorders."""
+    event_cache_depth: int = 1024
+    """Events kept in the event publisher's cache."""
+    queue_size: int = 8
+    """Batches waiting between the sim thread and the publish thread before the sim blocks."""
+    miss_heartbeat_s: float = 0.5
+    """Period of Zenoh's sample-miss heartbeat (lets a recorder detect a lost last batch)."""
+
+
+@dataclass
+class PublishStats:
+    """What the publish thread has sent so far (read from other threads; ints are atomic)."""
+
+    batches: int = 0
+    transitions: int = 0
+    last_seq: int = -1
+    dropped_rows: int = 0
+    encode_s: float = 0.0
+    put_s: float = 0.0
+
+
+def _finite_rows(columns: dict[str, np.ndarray]) -> np.ndarray:
+    """Mask of rows whose float columns are all finite, Shape (n,)."""
+    n = len(columns["env_id"])
+    ok = np.ones(n, dtype=bool)
+    for field in FIELDS:
+        if field.is_float:
+            values = columns[field.name].reshape(n, -1)
+            if values.shape[1]:
+                ok &= np.isfinite(values).all(axis=1)
+    return ok
+
+
+class CollectorBus:
+    """Publishers, liveliness token and the background publish thread of one collector.
+
+    Args:
+        session: an open Zenoh session (closed by the caller after :meth:`close`).
+        run_id: run id.
+        collector_id: this collector's id.
+        obs_dim: observation width (header field).
+        policy_id: policy name (header field).
+        reward_terms: reward term names (header field).
+        cfg: cache and queue sizes.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run_id: str,
+        collector_id: str,
+        obs_dim: int,
+        policy_id: str,
+        reward_terms: tuple[str, ...],
+        cfg: PublishConfig = PublishConfig(),
+    ) -> None:
+        self.session = session
+        self.run_id = run_id
+        self.collector_id = collector_id
+        self.obs_dim = obs_dim
+        self.policy_id = policy_id
+        self.reward_terms = tuple(reward_terms)
+        self.cfg = cfg
+        self.stats = PublishStats()
+        self.error: BaseException | None = None
+        block = zenoh.CongestionControl.BLOCK
+        # Cache replies are sent from Zenoh's receive task: with BLOCK they can wait for the queue that
+        # our own BLOCK puts fill, and the link stalls until its lease expires (measured). DROP keeps
+        # the receive task free; what a dropped reply loses, recovery or the replay queryable refetches.
+        replies = ext.RepliesConfig(congestion_control=zenoh.CongestionControl.DROP)
+        self._tx = ext.declare_advanced_publisher(
+            session,
+            tx_key(run_id, collector_id),
+            encoding=ARROW_ENCODING,
+            congestion_control=block,
+            reliability=zenoh.Reliability.RELIABLE,
+            cache=ext.CacheConfig(cfg.cache_depth, replies_config=replies),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None) if os.environ.get("LOCO_NOHB") else ext.MissDetectionConfig(heartbeat=cfg.miss_heartbeat_s, sporadic_heartbeat=None),
+            publisher_detection=True,
+        )
+        self._ev = ext.declare_advanced_publisher(
+            session,
+            ev_key(run_id, collector_id),
+            encoding=EVENT_ENCODING,
+            congestion_control=block,
+            reliability=zenoh.Reliability.RELIABLE,
+            cache=ext.CacheConfig(
+                cfg.event_cache_depth, replies_config=replies
+            ),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=cfg.miss_heartbeat_s, sporadic_heartbeat=None),
+            publisher_detection=True,
+        )
+        self._token = session.liveliness().declare_token(alive_key(run_id, collector_id))
+        self._ring: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=max(1, cfg.cache_depth))
+        self._ring_lock = threading.Lock()
+        self._replay_key = replay_key(run_id, collector_id)
+        self._queries: queue.Queue[Any] = queue.Queue()
+        self._replayer = threading.Thread(target=self._replay_loop, name=f"replay-{collector_id}", daemon=True)
+        self._replayer.start()
+        self._queryable = session.declare_queryable(self._replay_key, self._queries.put)
+        self._queue: queue.Queue[dict[str, np.ndarray] | None] = queue.Queue(maxsize=max(1, cfg.queue_size))
+        self._thread = threading.Thread(target=self._publish_loop, name=f"publish-{collector_id}", daemon=True)
+        self._thread.start()
+        self._closed = False
+
+    # ------------------------------------------------------------------ batches
+    def submit(self, columns: dict[str, np.ndarray]) -> None:
+        """Queue one batch of columns for publishing (blocks while the queue is full).
+
+        Raises:
+            RuntimeError: the publish thread failed earlier (its error is chained).
+        """
+        if self.error is not None:
+            raise RuntimeError(f"publishing failed: {self.error}") from self.error
+        while True:
+            try:
+                self._queue.put(columns, timeout=0.5)
+                return
+            except queue.Full:
+                if not self._thread.is_alive():
+                    raise RuntimeError(f"publishing failed: {self.error}") from self.error
+
+    @property
+    def queued(self) -> int:
+        """Batches waiting to be published."""
+        return self._queue.qsize()
+
+    def _publish_one(self, columns: dict[str, np.ndarray]) -> None:
+        seq = self.stats.last_seq + 1
+        header = BatchHeader(
+            run_id=self.run_id,
+            collector_id=self.collector_id,
+            seq=seq,
+            obs_dim=self.obs_dim,
+            policy_id=self.policy_id,
+            created_unix_ns=time.time_ns(),
+            reward_terms=self.reward_terms,
+        )
+        t0 = time.perf_counter()
+        try:
+            batch = build_batch(header, columns)
+        except SchemaError:
+            ok = _finite_rows(columns)
+            if ok.all():
+                raise
+            # a simulation blow-up (NaN / inf): drop those rows, keep the rest of the batch
+            self.stats.dropped_rows += int((~ok).sum())
+            print(f"collector {self.collector_id}: dropped {(~ok).sum()} non-finite rows", file=sys.stderr)
+            columns = {name: np.ascontiguousarray(value[ok]) for name, value in columns.items()}
+            if not len(columns["env_id"]):
+                return
+            batch = build_batch(header, columns)
+        payload = encode(batch)
+        t1 = time.perf_counter()
+        self._remember(seq, payload)
+        self._tx.put(payload)
+        self.stats.encode_s += t1 - t0
+        self.stats.put_s += time.perf_counter() - t1
+        self.stats.transitions += batch.num_rows
+        self.stats.batches += 1
+        self.stats.last_seq = seq
+
+    def put_encoded(self, seq: int, payload: bytes, rows: int) -> None:
+        """Publish an already encoded batch now, from the calling thread (benchmarks, replays).
+
+        ``seq`` must be the next sequence number (``stats.last_seq + 1``); don't mix with :meth:`submit`.
+        """
+        if seq != self.stats.last_seq + 1:
+            raise ValueError(f"seq {seq} is not the next sequence number {self.stats.last_seq + 1}")
+        t0 = time.perf_counter()
+        self._remember(seq, payload)
+        self._tx.put(payload)
+        self.stats.put_s += time.perf_counter() - t0
+        self.stats.transitions += rows
+        self.stats.batches += 1
+        self.stats.last_seq = seq
+
+    def _remember(self, seq: int, payload: bytes) -> None:
+        with self._ring_lock:
+            self._ring.append((seq, payload))
+
+    def replayable(self, first: int, last: int) -> list[tuple[int, bytes]]:
+        """Cached ``(seq, payload)`` with ``first <= seq <= last`` (at most :data:`MAX_REPLAY`)."""
+        with self._ring_lock:
+            if not self._ring:
+                return []
+            base = self._ring[0][0]  # seqs in the ring are consecutive
+            lo, hi = max(first - base, 0), min(last - base, len(self._ring) - 1)
+            return [self._ring[i] for i in range(lo, min(hi + 1, lo + MAX_REPLAY))] if lo <= hi else []
+
+    def _replay_loop(self) -> None:
+        """Answer replay queries off Zenoh's threads (replies may block under back-pressure)."""
+        while True:
+            query = self._queries.get()
+            if query is None:
+                return
+            try:
+                params = query.parameters
+                first, last = int(params.get("first", "0") or 0), int(params.get("last", "-1") or -1)
+                for _, payload in self.replayable(first, last):
+                    query.reply(self._replay_key, payload, encoding=ARROW_ENCODING)
+            except Exception as err:  # a malformed query, or the session going away
+                with contextlib.suppress(Exception):
+                    query.reply_err(f"replay failed: {err}")
+            finally:
+                with contextlib.suppress(Exception):
+                    query.drop()
+
+    def _publish_loop(self) -> None:
+        while True:
+            columns = self._queue.get()
+            if columns is None:
+                return
+            try:
+                self._publish_one(columns)
+            except BaseException as err:  # surface it in the sim thread, keep draining nothing
+                self.error = err
+                return
+
+    def flush(self, timeout_s: float = 60.0) -> None:
+        """Publish everything queued and stop the publish thread."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join(timeout_s)
+
+    # ------------------------------------------------------------------ events
+    def event(self, kind: str, data: dict[str, Any] | None = None) -> None:
+        """Publish one event of ``kind`` (see :mod:`schemas.events`)."""
+        ev = Event(self.run_id, self.collector_id, kind, time.time_ns(), dict(data or {}))
+        self._ev.put(encode_event(ev))
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self) -> None:
+        """Undeclare publishers and the liveliness token (flush first; the session stays open)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush()
+        self._queries.put(None)
+        for entity in (self._token, self._queryable, self._tx, self._ev):
+            with contextlib.suppress(Exception):  # already gone with a closed session
+                entity.undeclare()

@@ -1,0 +1,587 @@
+"""Offline data sets: MCAP archives (or a dict of transition columns) -> TorchRL replay buffers.
+
+One row is one control step of one robot, in the heading frame of its start state
+(:mod:`learners.canonical`). The :class:`tensordict.TensorDict` follows TorchRL's offline layout
+(``N`` rows, all float32 unless noted)::
+
+    observation [N, obs_dim]      action [N, 12]       policy_action [N, 12]   command [N, 3]
+    state [N, 36]   = canonical [q (18), qd (18)] at t (x = y = yaw = 0)
+    qdd [N, 18]     MuJoCo's acceleration at t, q coordinates, same frame
+    torque [N, 12]  mean actuator torque over the step (the dynamics input u)
+    com [N, 12]     CoM reduced state X of ``state`` (lnn_com's q = X[:6], qd = X[6:])
+    world_state [N, 36]  world-frame [q, qd] at t;  origin [N, 3] (x, y, yaw) of the frame
+    reward [N, 1]   episode [N] int64 (trajectory id, contiguous in storage)   step [N] int64
+    row [N] int64 (index of the row in the full data set, for per-row side tables)
+    collector [N] int64 (index into ``OfflineDataset.collectors``)
+    next: observation, state, com, world_state, reward [N, 1], done / terminated / truncated [N, 1] bool
+
+Rows are sorted by (collector, episode, step); an episode with a missing step (a dropped batch)
+is split into two trajectories, so a window never crosses an episode boundary or a gap.
+
+Splits are by episode, deterministic and stable as a run grows: an episode goes to train / val /
+test by the archive reader's hash of ``(seed, collector, episode_id)`` (``pipeline.archive.reader.
+split_of``), so ``loco learn --follow`` never moves an episode between splits when segments arrive.
+
+Why not ``torchrl.data.datasets.BaseDatasetExperienceReplay`` + ``register_dataset``: that base
+class is built around a named, downloadable, immutable data set materialised once into a cache
+directory (``root/<dataset_id>``) and re-opened by name. Our archives are local run directories that
+keep growing while a recorder writes them (``--follow``), are split per episode into three buffers,
+and are canonicalised on load; the parts of TorchRL that matter (``TensorDictReplayBuffer``,
+``LazyTensorStorage`` / ``LazyMemmapStorage``, ``SliceSampler``) are used directly instead.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torch import Tensor
+from torchrl.data import (
+    LazyMemmapStorage,
+    LazyTensorStorage,
+    RandomSampler,
+    SliceSampler,
+    TensorDictReplayBuffer,
+)
+
+from learners.canonical import canonicalize, com_canonical
+from learners.models.base import DynamicsBatch, compute_stats
+from pipeline.errors import UserError
+
+N_Q = 18
+N_U = 12
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+
+#: Archive columns the data set needs (``policy_action`` and ``qacc`` are optional).
+REQUIRED_COLUMNS: tuple[str, ...] = (
+    "episode_id", "step", "obs", "action", "reward", "terminated", "truncated", "command",
+    "qpos", "qvel", "tau", "next_obs", "next_qpos", "next_qvel",
+)
+OPTIONAL_COLUMNS: tuple[str, ...] = ("policy_action", "qacc", "env_id")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How an archive becomes train / val / test buffers."""
+
+    val_fraction: float = 0.1
+    """Fraction of episodes held out for validation."""
+    test_fraction: float = 0.1
+    """Fraction of episodes held out for testing (eval-dynamics)."""
+    split_seed: int = 0
+    """Seed of the episode hash that assigns splits (``pipeline.archive.reader.split_of``)."""
+    max_transitions: int | None = None
+    """Cap on *training* transitions (sample-efficiency runs): whole episodes in hash order, the
+    last one cut to fit; val / test are never capped."""
+    memmap_dir: Path | None = None
+    """If set, buffers use ``LazyMemmapStorage`` under this directory (for archives larger than
+    RAM); otherwise ``LazyTensorStorage`` in memory."""
+
+    def __post_init__(self) -> None:
+        v, t = self.val_fraction, self.test_fraction
+        if not (0 <= v < 1 and 0 <= t < 1 and v + t < 1):
+            raise UserError("val_fraction and test_fraction must be in [0, 1) and sum to < 1")
+        if self.max_transitions is not None and self.max_transitions < 1:
+            raise UserError("max_transitions must be >= 1")
+
+
+# ----------------------------------------------------------------------------- column sources
+
+
+def columns_from_env(
+    num_envs: int = 4,
+    steps: int = 100,
+    policy: str = "trot",
+    seed: int = 0,
+    episode_s: float = 1.0,
+    action_noise: float = 0.1,
+    collector_id: str = "sim0",
+) -> dict[str, np.ndarray]:
+    """Generate transition columns straight from the simulator (no bus, no archive).
+
+    Args:
+        num_envs: robots stepped together.
+        steps: control steps; returns ``num_envs * steps`` rows.
+        policy: ``"trot"`` (scripted gait, ``policy_action`` = its noiseless action, ``action`` =
+            that plus Gaussian ``action_noise``) or ``"random"`` (smoothed random actions).
+        seed: env and noise seed.
+        episode_s: episode length (short episodes give many episodes in a small data set).
+        action_noise: std of the exploration noise on top of the trot.
+        collector_id: value of the ``collector_id`` column.
+
+    Returns:
+        dict name -> array with the transition schema's names (``schemas.transition``) plus
+        ``policy_action`` and ``collector_id`` (a str array).
+    """
+    from pipeline.sim.config import EnvConfig
+    from pipeline.sim.env import Go1BatchEnv
+    from pipeline.sim.policies import RandomPolicy, ScriptedTrot
+
+    env = Go1BatchEnv(EnvConfig(num_envs=num_envs, seed=seed, episode_s=episode_s))
+    rng = np.random.default_rng(seed + 1)
+    if policy == "trot":
+        pol: Any = ScriptedTrot(num_envs, env.ctrl_dt)
+    elif policy == "random":
+        pol = RandomPolicy(num_envs, seed=seed)
+    else:
+        raise UserError(f"unknown policy {policy!r}; choose trot or random")
+    obs = env.reset()
+    names = (
+        "env_id", "episode_id", "step", "sim_time", "obs", "action", "reward", "reward_terms", "terminated",
+        "truncated", "command", "qpos", "qvel", "qacc", "tau", "foot_force", "foot_contact", "friction",
+        "push_force", "next_obs", "next_qpos", "next_qvel",
+    )
+    out: dict[str, list[np.ndarray]] = {k: [] for k in (*names, "policy_action")}
+    for _ in range(steps):
+        clean = pol(obs, env.command.copy())
+        act = clean + (rng.standard_normal(clean.shape) * action_noise if policy == "trot" else 0.0)
+        o = env.step(act)
+        for k in names:
+            out[k].append(np.asarray(getattr(o, k)))
+        out["policy_action"].append(np.asarray(clean))
+        done = np.flatnonzero(o.done)
+        if len(done):
+            pol.reset(done)
+        obs = env.obs
+    cols = {k: np.concatenate(v, axis=0) for k, v in out.items()}
+    cols["collector_id"] = np.array([collector_id] * len(cols["step"]))
+    return cols
+
+
+def save_columns(path: Path, columns: Mapping[str, np.ndarray]) -> Path:
+    """Write columns to an ``.npz`` archive (a stand-in for MCAP in tests and quick experiments)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **{k: np.asarray(v) for k, v in columns.items()})
+    return path
+
+
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def archive_files(archive: Path) -> list[Path]:
+    """The data files of an archive: an ``.npz`` / ``.mcap`` file, or a run dir's ``*.mcap``."""
+    archive = Path(archive)
+    if not archive.exists():
+        raise FileNotFoundError(f"no archive at {archive}")
+    if archive.is_file():
+        return [archive]
+    files = sorted(archive.glob("*.mcap")) + sorted(archive.glob("*.npz"))
+    if not files:
+        raise UserError(f"{archive} holds no .mcap segments (nor .npz columns)")
+    return files
+
+
+def load_columns(archive: Path, max_rows: int | None = None) -> tuple[dict[str, np.ndarray], str]:
+    """Read transition columns from an archive.
+
+    Args:
+        archive: a run directory ``runs/<id>`` or one ``.mcap`` segment (read with
+            ``pipeline.archive.reader.open_run``), or an ``.npz`` file of columns
+            (:func:`save_columns`).
+        max_rows: keep at most this many rows (in file order) if given.
+
+    Returns:
+        ``(columns, data_hash)``: the hash is ``sha256:`` over the sorted (name, sha256) of the
+        archive's files (segment file hashes), so it identifies exactly the bytes trained on.
+    """
+    files = archive_files(archive)
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f"{f.name}:{_sha256_file(f)}\n".encode())
+    data_hash = "sha256:" + h.hexdigest()
+    npz = [f for f in files if f.suffix == ".npz"]
+    if npz and len(npz) == len(files):
+        parts = []
+        for f in npz:
+            with np.load(f, allow_pickle=False) as z:
+                parts.append({k: z[k] for k in z.files})
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    else:
+        cols = _read_mcap_columns(Path(archive))
+    if max_rows is not None:
+        cols = {k: v[:max_rows] for k, v in cols.items()}
+    return cols, data_hash
+
+
+def _read_mcap_columns(archive: Path) -> dict[str, np.ndarray]:
+    """Columns through the archive reader (``pipeline.archive.reader.open_run``), with the per-row
+    ``collector_id`` pseudo column. Reader errors become one-line :class:`UserError`."""
+    from pipeline.archive import reader
+    from pipeline.archive.errors import ArchiveError
+
+    try:
+        run = reader.open_run(archive)
+        return dict(run.read_columns([*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS, "collector_id"], validate=False))
+    except ArchiveError as err:
+        raise UserError(str(err)) from None
+
+
+def write_mcap(run_dir: Path, cols: Mapping[str, np.ndarray], run_id: str = "run-1", batch_rows: int = 256,
+               policy_id: str = "scripted") -> Path:
+    """Write columns (e.g. from :func:`columns_from_env`) as a real MCAP run with the archive writer:
+    one transition batch per ``batch_rows`` rows of each collector. Returns the run directory."""
+    import time
+
+    from pipeline.archive.writer import SegmentWriter, WriterConfig
+    from pipeline.sim.env import Go1BatchEnv
+    from schemas import BatchHeader, encode_columns
+
+    run_dir = Path(run_dir)
+    coll = np.asarray(cols.get("collector_id", np.array(["c0"] * len(cols["step"])))).astype(str)
+    names = [k for k in cols if k != "collector_id"]
+    now = time.time_ns()
+    with SegmentWriter(run_dir, run_id, WriterConfig(attach_mjcf=False)) as writer:
+        for c in np.unique(coll):
+            rows = np.flatnonzero(coll == c)
+            for seq, start in enumerate(range(0, len(rows), batch_rows)):
+                r = rows[start : start + batch_rows]
+                header = BatchHeader(run_id=run_id, collector_id=str(c), seq=seq, obs_dim=int(cols["obs"].shape[1]),
+                                     policy_id=policy_id, created_unix_ns=now,
+                                     reward_terms=tuple(Go1BatchEnv.reward_terms))
+                payload = encode_columns(header, {k: np.asarray(cols[k])[r] for k in names})
+                writer.write_batch(str(c), seq, payload, now + seq, now)
+    return run_dir
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _split_of(keys: list[str], cfg: DatasetConfig) -> np.ndarray:
+    """0 train / 1 val / 2 test per episode key ``"<collector>/<episode_id>"``, by the archive
+    reader's :func:`pipeline.archive.reader.split_of` (a hash of seed, collector and episode id), so
+    every tool of the project agrees on the split."""
+    from pipeline.archive.reader import split_of
+
+    pairs = [k.rsplit("/", 1) for k in keys]
+    out = np.array([split_of(c, int(e), cfg.val_fraction, cfg.test_fraction, cfg.split_seed) for c, e in pairs],
+                   dtype=np.int64)
+    # tiny data sets: make sure every requested held-out split gets an episode (deterministically:
+    # the first distinct episodes in key order), so tests on a handful of episodes have all three
+    distinct = sorted(set(keys))
+    if len(distinct) >= 3:
+        for split, frac, pos in ((2, cfg.test_fraction, 0), (1, cfg.val_fraction, 1)):
+            if frac > 0 and not (out == split).any():
+                out[np.array([k == distinct[pos] for k in keys])] = split
+    return out
+
+
+def _check_columns(cols: Mapping[str, np.ndarray]) -> int:
+    missing = [k for k in REQUIRED_COLUMNS if k not in cols]
+    if missing:
+        raise UserError(f"archive lacks columns {missing}")
+    n = len(cols["step"])
+    if n == 0:
+        raise UserError("archive holds no transitions")
+    return n
+
+
+def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[str], np.ndarray]:
+    """Columns -> the sorted, canonicalised TensorDict (layout in the module docstring).
+
+    Returns:
+        ``(td, collectors, episode_keys)``: ``collectors`` names the ``collector`` indices;
+        ``episode_keys[e]`` is ``"<collector>/<episode_id>"`` of trajectory ``e``.
+    """
+    n = _check_columns(cols)
+    coll_raw = np.asarray(cols.get("collector_id", np.array(["c0"] * n))).astype(str)
+    collectors, coll = np.unique(coll_raw, return_inverse=True)
+    ep = np.asarray(cols["episode_id"], np.int64)
+    step = np.asarray(cols["step"], np.int64)
+    order = np.lexsort((step, ep, coll))
+    c = {k: np.asarray(v)[order] for k, v in cols.items() if k != "collector_id" and len(v) == n}
+    coll, ep, step = coll[order], ep[order], step[order]
+    # trajectory ids: a new one at every (collector, episode) change or step gap
+    new = np.ones(n, dtype=bool)
+    new[1:] = (coll[1:] != coll[:-1]) | (ep[1:] != ep[:-1]) | (step[1:] != step[:-1] + 1)
+    traj = np.cumsum(new) - 1
+    starts = np.flatnonzero(new)
+    episode_keys = np.array([f"{collectors[coll[s]]}/{ep[s]}" for s in starts])
+
+    ct = canonicalize(c["qpos"], c["qvel"], c["next_qpos"], c["next_qvel"], c.get("qacc"))
+    qdd = ct.qdd if ct.qdd is not None else (ct.qd_next - ct.qd) / 0.02
+    com, com_next = com_canonical(ct.q, ct.qd), com_canonical(ct.q_next, ct.qd_next)
+    f = torch.float32
+
+    def t(x: np.ndarray, dtype: torch.dtype = f) -> Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
+
+    term = np.asarray(c["terminated"], bool)[:, None]
+    trunc = np.asarray(c["truncated"], bool)[:, None]
+    reward = t(np.asarray(c["reward"], np.float64)[:, None])
+    td = TensorDict(
+        {
+            "observation": t(c["obs"]),
+            "action": t(c["action"]),
+            "policy_action": t(c.get("policy_action", c["action"])),
+            "command": t(c["command"]),
+            "state": t(np.concatenate([ct.q, ct.qd], 1)),
+            "qdd": t(qdd),
+            "torque": t(c["tau"]),
+            "com": t(com),
+            "world_state": t(np.concatenate([ct.q_world, ct.qd_world], 1)),
+            "origin": t(ct.origin),
+            "reward": reward,
+            "episode": t(traj, torch.int64),
+            "step": t(step, torch.int64),
+            "collector": t(coll, torch.int64),
+            "row": torch.arange(n, dtype=torch.int64),
+            "done": torch.zeros(n, 1, dtype=torch.bool),
+            "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            "truncated": torch.zeros(n, 1, dtype=torch.bool),
+            "next": {
+                "observation": t(c["next_obs"]),
+                "state": t(np.concatenate([ct.q_next, ct.qd_next], 1)),
+                "com": t(com_next),
+                "world_state": t(np.concatenate([ct.q_next_world, ct.qd_next_world], 1)),
+                "reward": reward.clone(),
+                "done": t(term | trunc, torch.bool),
+                "terminated": t(term, torch.bool),
+                "truncated": t(trunc, torch.bool),
+            },
+        },
+        batch_size=[n],
+    )
+    return td, [str(x) for x in collectors], episode_keys
+
+
+def columns_hash(cols: Mapping[str, np.ndarray]) -> str:
+    """``sha256:`` over the sorted column names, dtypes, shapes and bytes."""
+    h = hashlib.sha256()
+    for k in sorted(cols):
+        v = np.ascontiguousarray(np.asarray(cols[k]))
+        if v.dtype.kind in "US":
+            v = np.char.encode(v.astype(str), "utf-8") if v.dtype.kind == "U" else v
+        h.update(f"{k}:{v.dtype.str}:{v.shape}\n".encode())
+        h.update(v.tobytes())
+    return "sha256:" + h.hexdigest()
+
+
+class OfflineDataset:
+    """A canonicalised, episode-split transition data set.
+
+    Attributes:
+        td: all rows, sorted (layout in the module docstring).
+        index: split name -> Shape (n_split,) int64 row indices into ``td`` (whole trajectories,
+            storage-contiguous per trajectory).
+        stats: normalisation statistics of the *training* split: :func:`compute_stats` keys for the
+            full state (``q_*, qd_*, u_*, dq_*, dqd_*, qdd_*, tau_std``), the same with a ``com_``
+            prefix for the CoM model, and ``obs_*``, ``act_*``, ``reward_*``.
+        data_hash: identifier of the source data (for checkpoint manifests).
+        collectors: collector names (``td["collector"]`` indexes this list).
+        obs_dim: observation width.
+    """
+
+    def __init__(self, td: TensorDict, collectors: list[str], episode_keys: np.ndarray, data_hash: str,
+                 cfg: DatasetConfig = DatasetConfig(), dt: float = 0.02) -> None:
+        self.td, self.collectors, self.cfg, self.dt = td, collectors, cfg, dt
+        self.data_hash = data_hash
+        self.episode_keys = episode_keys
+        self.obs_dim = int(td["observation"].shape[1])
+        split_of_traj = _split_of(list(episode_keys), cfg)
+        row_split = split_of_traj[td["episode"].numpy()]
+        self.index: dict[str, Tensor] = {}
+        for i, name in enumerate(SPLITS):
+            rows = np.flatnonzero(row_split == i)
+            if name == "train" and cfg.max_transitions is not None:
+                rows = self._cap(rows, cfg.max_transitions)
+            self.index[name] = torch.as_tensor(rows, dtype=torch.int64)
+        if len(self.index["train"]) == 0:
+            raise UserError("no training episodes (data set too small for the split)")
+        self.stats = self._stats()
+
+    @classmethod
+    def from_columns(cls, cols: Mapping[str, np.ndarray], cfg: DatasetConfig = DatasetConfig(),
+                     data_hash: str | None = None, dt: float = 0.02) -> OfflineDataset:
+        """Build from a dict of transition columns (archive reader output or :func:`columns_from_env`)."""
+        td, collectors, keys = build_tensordict(cols)
+        return cls(td, collectors, keys, data_hash or columns_hash(cols), cfg, dt)
+
+    @classmethod
+    def from_archive(cls, archive: Path, cfg: DatasetConfig = DatasetConfig(), max_rows: int | None = None,
+                     dt: float = 0.02) -> OfflineDataset:
+        """Build from ``runs/<id>`` (MCAP segments), one segment, or an ``.npz`` of columns."""
+        cols, data_hash = load_columns(Path(archive), max_rows)
+        return cls.from_columns(cols, cfg, data_hash, dt)
+
+    def _cap(self, rows: np.ndarray, cap: int) -> np.ndarray:
+        """First ``cap`` training rows taking trajectories in hash order (last one truncated)."""
+        traj = self.td["episode"].numpy()[rows]
+        keys = self.episode_keys
+        uniq = np.unique(traj)
+        prio = sorted(uniq, key=lambda e: hashlib.sha256(f"cap/{keys[e]}".encode()).digest())
+        by_traj = {e: rows[traj == e] for e in uniq}
+        out, total = [], 0
+        for e in prio:
+            take = by_traj[e][: cap - total]
+            out.append(take)
+            total += len(take)
+            if total >= cap:
+                break
+        return np.sort(np.concatenate(out))
+
+    # ------------------------------------------------------------------ views
+    def split(self, name: str) -> TensorDict:
+        """The rows of split ``name`` (``train``, ``val``, ``test``), a TensorDict [n_split]."""
+        if name not in self.index:
+            raise KeyError(f"unknown split {name!r}; choose one of {SPLITS}")
+        return self.td[self.index[name]]
+
+    def __len__(self) -> int:
+        return int(self.td.batch_size[0])
+
+    def num_episodes(self, name: str | None = None) -> int:
+        """Number of trajectories in a split (or overall)."""
+        ep = self.td["episode"] if name is None else self.td["episode"][self.index[name]]
+        return int(torch.unique(ep).numel())
+
+    def _stats(self) -> dict[str, Tensor]:
+        tr = self.split("train")
+        stats = dict(compute_stats(dynamics_batch(tr, "lnn_fd"), self.dt))
+        u_std = stats["u_std"]
+        # tau_std (inverse-dynamics loss scale, all 18 rows): joint rows std(u); base rows have no
+        # applied torque, so they get the mean joint std (a common unit for the residual).
+        stats["tau_std"] = torch.cat([u_std.mean().repeat(N_Q - N_U), u_std])
+        for k, v in compute_stats(dynamics_batch(tr, "lnn_com"), self.dt).items():
+            stats[f"com_{k}"] = v
+        for key, name in (("observation", "obs"), ("action", "act"), ("reward", "reward")):
+            x = tr[key].float()
+            stats[f"{name}_mean"] = x.mean(0)
+            stats[f"{name}_std"] = x.std(0).clamp_min(1e-3) if len(x) > 1 else torch.ones_like(x[0])
+        return stats
+
+    def model_stats(self, variant: str) -> dict[str, Tensor]:
+        """``set_normalization`` input for a dynamics variant (CoM keys for ``lnn_com``)."""
+        if variant == "lnn_com":
+            return {k[4:]: v for k, v in self.stats.items() if k.startswith("com_")}
+        return {k: v for k, v in self.stats.items() if not k.startswith("com_")}
+
+    # ------------------------------------------------------------------ buffers
+    def replay_buffer(
+        self,
+        name: str = "train",
+        batch_size: int = 256,
+        horizon: int | None = None,
+        rank: int = 0,
+        world_size: int = 1,
+        memmap_dir: Path | None = None,
+    ) -> TensorDictReplayBuffer:
+        """A TorchRL replay buffer over one split.
+
+        Args:
+            name: split.
+            batch_size: transitions per sample (with ``horizon``: ``batch_size // horizon`` windows).
+            horizon: if given, sample windows of ``horizon`` consecutive transitions of one trajectory
+                with :class:`SliceSampler` (``strict_length``: shorter trajectories are never sampled);
+                ``sample()`` then returns ``[num_windows * horizon]`` rows, reshape with
+                ``.reshape(-1, horizon)``.
+            rank, world_size: DDP shard; rank r keeps the trajectories ``e`` with ``e % world == r``.
+            memmap_dir: ``LazyMemmapStorage`` directory (default ``cfg.memmap_dir``; None: in RAM).
+
+        Returns:
+            a ``TensorDictReplayBuffer`` already filled with the split's rows.
+        """
+        td = self.split(name)
+        if world_size > 1:
+            td = td[td["episode"] % world_size == rank]
+        if len(td) == 0:
+            raise UserError(f"split {name!r} (rank {rank}/{world_size}) is empty")
+        n = int(td.batch_size[0])
+        mdir = memmap_dir if memmap_dir is not None else self.cfg.memmap_dir
+        if mdir is not None:
+            sub = Path(mdir) / f"{name}-r{rank}-h{horizon or 1}"
+            storage: Any = LazyMemmapStorage(n, scratch_dir=str(sub), existsok=True)
+        else:
+            storage = LazyTensorStorage(n)
+        if horizon is None:
+            sampler: Any = RandomSampler()
+            bs = batch_size
+        else:
+            if horizon < 1:
+                raise UserError("horizon must be >= 1")
+            sampler = SliceSampler(slice_len=horizon, traj_key="episode", strict_length=True,
+                                   cache_values=True, truncated_key=None)
+            bs = max(1, batch_size // horizon) * horizon
+        rb = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=bs)
+        rb.extend(td)
+        return rb
+
+    def windows(self, name: str, horizon: int, stride: int | None = None, max_windows: int | None = None) -> TensorDict:
+        """Deterministic, non-overlapping (by default) windows of ``horizon`` steps of one split.
+
+        Returns a TensorDict [num_windows, horizon] (every window inside one trajectory), taking
+        windows from each trajectory start at multiples of ``stride`` (default ``horizon``).
+        """
+        stride = stride or horizon
+        rows = self.index[name].numpy()
+        ep = self.td["episode"].numpy()[rows]
+        starts: list[int] = []
+        bounds = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1], True])
+        for a, b in itertools.pairwise(bounds):
+            starts.extend(range(a, b - horizon + 1, stride))
+        if max_windows is not None and len(starts) > max_windows:
+            pick = np.linspace(0, len(starts) - 1, max_windows).round().astype(int)
+            starts = [starts[i] for i in pick]
+        if not starts:
+            raise UserError(f"no {horizon}-step windows in split {name!r}")
+        idx = rows[np.asarray(starts)[:, None] + np.arange(horizon)[None, :]]
+        return self.td[torch.as_tensor(idx)]
+
+
+# ----------------------------------------------------------------------------- model batches
+
+
+def split_state(state: Tensor) -> tuple[Tensor, Tensor]:
+    """``[q, qd]`` Shape (..., 2n) -> ``(q, qd)`` each Shape (..., n)."""
+    n = state.shape[-1] // 2
+    return state[..., :n], state[..., n:]
+
+
+def com_context(td: TensorDict) -> Tensor:
+    """``lnn_com``'s context u: joint angles, joint velocities and torques, Shape (..., 36)."""
+    q, qd = split_state(td["state"])
+    return torch.cat([q[..., 6:], qd[..., 6:], td["torque"]], dim=-1)
+
+
+def dynamics_batch(td: TensorDict, variant: str) -> DynamicsBatch:
+    """A :class:`DynamicsBatch` for ``variant`` from rows of the data set (any batch shape -> flat).
+
+    Full-state variants: ``q, qd`` canonical (18), ``u`` = logged torques (12), ``qdd`` measured.
+    ``lnn_com``: ``q, qd`` = CoM pose / twist (6 each), ``u`` = :func:`com_context` (36), no qdd.
+    """
+    td = td.reshape(-1)
+    if variant == "lnn_com":
+        x, xn = td["com"].float(), td["next", "com"].float()
+        return DynamicsBatch(x[:, :6], x[:, 6:], com_context(td).float(), xn[:, :6], xn[:, 6:])
+    q, qd = split_state(td["state"].float())
+    qn, qdn = split_state(td["next", "state"].float())
+    return DynamicsBatch(q, qd, td["torque"].float(), qn, qdn, td["qdd"].float())
+
+
+__all__ = [
+    "SPLITS",
+    "DatasetConfig",
+    "OfflineDataset",
+    "archive_files",
+    "build_tensordict",
+    "columns_from_env",
+    "columns_hash",
+    "com_context",
+    "dynamics_batch",
+    "load_columns",
+    "save_columns",
+    "split_state",
+    "write_mcap",
+]

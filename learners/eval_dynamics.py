@@ -1,0 +1,557 @@
+"""``loco eval-dynamics``: compare the dynamics variants on held-out test episodes.
+
+For every variant and seed (the newest checkpoint of each ``(variant, seed)`` trained on the full
+data, i.e. without ``--max-transitions``) it measures, on the *test* episodes of the archive:
+
+* **loss curves**: normalised validation dynamics loss vs iteration, read from each checkpoint's
+  ``metrics.csv`` (``loss_curves.png``, log scale);
+* **k-step open-loop error** for k in ``--horizons``: from the true state at the start of a window,
+  roll the model forward feeding the *logged* torques, and compare with the logged states, all in the
+  heading frame of the window start. Reported per k: base position error (m, Euclidean), base
+  orientation error (rad, norm of the wrapped rpy difference), joint angle RMSE (rad), and
+  ``state_err``, the RMS over all 36 numbers of ``(pred - true) / std`` with the training split's
+  state stds (:func:`state_scales`). ``lnn_com`` predicts only the CoM pose/twist (its context --
+  joint angles, velocities, torques -- is fed from the log), so its position / orientation errors
+  are those of the CoM pose and its joint / state errors are NaN. A rollout that blows up
+  (non-finite or > 1e3) is counted in ``diverged`` and excluded from the means (``kstep.csv``,
+  ``kstep_error.png``);
+* **physical consistency** (full-state LNNs): the learned ``M(q)`` against MuJoCo's true mass matrix in
+  the same q coordinates *at the canonical q* (yaw = 0; M depends on yaw through the free joint's
+  world-frame linear velocity), as relative Frobenius error (whole matrix and joint block), the share
+  of test states where the learned M is SPD, and the energy balance over one step: the change of the
+  learned energy ``E = 1/2 qd^T M qd + V`` against the work of the logged joint torques
+  ``tau . (qd_j + qd_j') / 2 * dt``; MuJoCo's own energy change gives the reference residual (contacts
+  and joint damping also do work) (``physics.csv``);
+* **sample efficiency** (``--sample-efficiency``): one-step test error and 25-step state error vs the
+  number of training transitions, from checkpoints trained with ``loco learn --max-transitions N`` or,
+  where none exists, by training each variant at each size with ``--se-steps`` steps
+  (``sample_efficiency.csv``, ``sample_efficiency.png``); the k-step column is ``state_err_k`` at
+  k = min(25, max horizon).
+
+Everything is also in ``eval.json``, with the two claims of the issue checked against the numbers:
+``lnn_fd``'s 25-step state error at least 40 % below ``bnn``'s, and ``lnn_fd`` reaching ``bnn``'s
+full-data one-step error with a tenth of the data.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from learners.canonical import window_to_start_frame, wrap_angle
+from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
+from learners.models import VARIANTS
+from learners.store import MANIFEST_FILE, load_checkpoint, versions
+from pipeline.cliutil import entry_point, parse
+from pipeline.errors import UserError
+from schemas.manifest import CheckpointManifest
+
+LNN_FULL = ("lnn_fd", "lnn_diag", "lnn_id")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluate dynamics checkpoints on the test episodes of an archive."""
+
+    archive: Path
+    """The archive the checkpoints were trained on (run dir, .mcap or .npz)."""
+    checkpoints: Path = Path("checkpoints")
+    """Checkpoint root."""
+    variants: tuple[str, ...] = VARIANTS
+    """Dynamics variants to evaluate."""
+    seeds: tuple[int, ...] | None = None
+    """Seeds to evaluate (default: every seed found)."""
+    out: Path = Path("eval")
+    """Output directory (JSON, CSV, PNG)."""
+    horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
+    """Open-loop horizons k."""
+    max_windows: int = 256
+    """Test windows per evaluation (evenly spread)."""
+    physics_states: int = 128
+    """Test states for the mass-matrix and energy checks."""
+    sample_efficiency: bool = False
+    """Also measure error vs training-set size (training where no checkpoint exists)."""
+    sizes: tuple[int, ...] = (1000, 10000, 100000)
+    """Training-set sizes for --sample-efficiency (capped at the available training data, which is
+    always added as the largest size)."""
+    se_steps: int = 500
+    """Gradient steps per (variant, seed, size) trained by --sample-efficiency."""
+    se_batch_size: int = 256
+    """Batch size of those runs."""
+    hidden: int = 256
+    """Hidden width of those runs."""
+    device: str = "cpu"
+    """Torch device for evaluation and --sample-efficiency training."""
+
+
+# ----------------------------------------------------------------------------- discovery
+
+
+@dataclass(frozen=True)
+class Found:
+    """One checkpoint on disk."""
+
+    variant: str
+    version: int
+    seed: int
+    max_transitions: int | None
+    n_train: int
+    path: Path
+    manifest: CheckpointManifest
+
+
+def discover(root: Path, variants: tuple[str, ...]) -> list[Found]:
+    """Every checkpoint of ``variants`` under ``root``."""
+    out = []
+    for v in variants:
+        for ver in versions(root, v):
+            d = Path(root) / v / str(ver)
+            try:
+                m = CheckpointManifest.from_json((d / MANIFEST_FILE).read_text())
+            except Exception:
+                continue
+            c = m.config
+            out.append(Found(v, ver, int(c.get("seed", 0)), c.get("max_transitions"), int(c.get("n_train", 0)), d, m))
+    return out
+
+
+def main_checkpoints(found: list[Found], seeds: tuple[int, ...] | None) -> dict[tuple[str, int], Found]:
+    """Newest full-data checkpoint per (variant, seed)."""
+    best: dict[tuple[str, int], Found] = {}
+    for f in found:
+        if f.max_transitions is not None or (seeds is not None and f.seed not in seeds):
+            continue
+        key = (f.variant, f.seed)
+        if key not in best or f.version > best[key].version:
+            best[key] = f
+    return best
+
+
+# ----------------------------------------------------------------------------- k-step
+
+
+def _safe_rollout(model: Any, q0: torch.Tensor, qd0: torch.Tensor,
+                  u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``model.rollout`` that turns failures / blow-ups into NaN rows. u (B, H, n_u) -> (B, H, n_q) x2."""
+    B, H = u.shape[:2]
+    qs = q0.new_full((B, H, q0.shape[1]), float("nan"))
+    qds = qs.clone()
+    q, qd = q0, qd0
+    alive = torch.ones(B, dtype=torch.bool)
+    for t in range(H):
+        if not alive.any():
+            break
+        idx = torch.nonzero(alive).squeeze(1)
+        try:
+            qn, qdn = model.step(q[idx], qd[idx], u[idx, t])
+        except RuntimeError:  # e.g. a failed Cholesky on a non-finite M
+            break
+        ok = torch.isfinite(qn).all(1) & torch.isfinite(qdn).all(1)
+        ok &= (qn.abs().amax(1) < 1e3) & (qdn.abs().amax(1) < 1e3)
+        keep = idx[ok]
+        qs[keep, t], qds[keep, t] = qn[ok], qdn[ok]
+        alive[idx[~ok]] = False
+        q, qd = q.clone(), qd.clone()
+        q[keep], qd[keep] = qn[ok], qdn[ok]
+    return qs, qds
+
+
+def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str, torch.Tensor]:
+    """Test windows in the heading frame of their first state.
+
+    Returns dict with ``q, qd`` Shape (W, horizon+1, 18) (index 0 = start state), ``u`` (W, horizon, 12),
+    ``com`` (W, horizon+1, 12), ``context`` (W, horizon, 36).
+    """
+    w = ds.windows("test", horizon, stride=max(1, horizon // 2), max_windows=max_windows)
+    ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).double()
+    qw, qdw = split_state(ws)
+    q, qd = window_to_start_frame(qw, qdw)
+    from learners.canonical import com_canonical
+
+    com = torch.as_tensor(com_canonical(q.numpy(), qd.numpy()))
+    return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double()}
+
+
+def state_scales(ds: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-coordinate scales of ``state_err``: the training split's state stds; x, y and yaw are 0 at
+    every canonical start state, so they use 10 x their one-step delta std (the spread of a 10-step
+    displacement). Shapes (18,), (18,)."""
+    q_std = ds.stats["q_std"].clone()
+    idx = [0, 1, 5]
+    q_std[idx] = ds.stats["dq_std"][idx] * 10
+    return q_std, ds.stats["qd_std"].clone()
+
+
+def kstep_errors(model: Any, variant: str, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
+                 q_std: torch.Tensor, qd_std: torch.Tensor) -> list[dict[str, float]]:
+    """Errors at each k in ``horizons`` (rows with k, base_pos_err, base_rot_err, joint_rmse, state_err,
+    diverged)."""
+    model = model.double()
+    with torch.no_grad():
+        if variant == "lnn_com":
+            x = win["com"]
+            pq, pqd = _safe_rollout(model, x[:, 0, :6], x[:, 0, 6:], win["context"])
+            tq, tqd = x[:, 1:, :6], x[:, 1:, 6:]
+        else:
+            pq, pqd = _safe_rollout(model, win["q"][:, 0], win["qd"][:, 0], win["u"])
+            tq, tqd = win["q"][:, 1:], win["qd"][:, 1:]
+    rows = []
+    for k in horizons:
+        if k > pq.shape[1]:
+            continue
+        a, b, ad, bd = pq[:, k - 1], tq[:, k - 1], pqd[:, k - 1], tqd[:, k - 1]
+        ok = torch.isfinite(a).all(1) & torch.isfinite(ad).all(1)
+        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok))}
+        if ok.any():
+            a, b, ad, bd = a[ok], b[ok], ad[ok], bd[ok]
+            row["base_pos_err"] = float((a[:, :3] - b[:, :3]).norm(dim=1).mean())
+            rot = torch.as_tensor(wrap_angle((a[:, 3:6] - b[:, 3:6]).numpy()))
+            row["base_rot_err"] = float(rot.norm(dim=1).mean())
+            if variant == "lnn_com":
+                row["joint_rmse"] = row["state_err"] = float("nan")
+            else:
+                row["joint_rmse"] = float((a[:, 6:] - b[:, 6:]).square().mean().sqrt())
+                dq = a - b
+                dq[:, 5] = torch.as_tensor(wrap_angle(dq[:, 5].numpy()))
+                z = torch.cat([dq / q_std.double(), (ad - bd) / qd_std.double()], 1)
+                row["state_err"] = float(z.square().mean().sqrt())
+        else:
+            row.update(base_pos_err=float("nan"), base_rot_err=float("nan"), joint_rmse=float("nan"),
+                       state_err=float("nan"))
+        rows.append(row)
+    return rows
+
+
+@torch.no_grad()
+def one_step_error(model: Any, variant: str, ds: OfflineDataset, split: str = "test", max_rows: int = 8192) -> float:
+    """One-step normalised next-state error (``val_state_err`` of :mod:`learners.train`) on a split."""
+    td = ds.split(split)
+    n = int(td.batch_size[0])
+    if n > max_rows:
+        td = td[torch.linspace(0, n - 1, max_rows).round().long()]
+    st = ds.model_stats(variant)
+    b = dynamics_batch(td, variant).to(torch.float64)
+    model = model.double()
+    qn, qdn = model.step(b.q, b.qd, b.u)
+    err = ((qn - b.q_next) / st["dq_std"].double()).square().mean(1)
+    err += ((qdn - b.qd_next) / st["dqd_std"].double()).square().mean(1)
+    return float(err.mean())
+
+
+# ----------------------------------------------------------------------------- physics
+
+
+def physics_checks(model: Any, ds: OfflineDataset, n_states: int) -> dict[str, float]:
+    """Mass-matrix error, SPD share and energy balance of a full-state LNN on test states."""
+    import mujoco
+
+    from pipeline.sim.scene import build_model
+    from pipeline.sim.state import mass_matrix_q, q_to_qpos, qd_to_qvel
+
+    td = ds.split("test")
+    n = int(td.batch_size[0])
+    td = td[torch.linspace(0, n - 1, min(n, n_states)).round().long()]
+    q, qd = split_state(td["state"].double())
+    qn, qdn = split_state(td["next", "state"].double())
+    mj = build_model()
+    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    data = mujoco.MjData(mj)
+    m_true, e0, e1 = [], [], []
+    for i in range(len(q)):
+        data.qpos[:] = q_to_qpos(q[i].numpy())
+        data.qvel[:] = qd_to_qvel(q[i].numpy(), qd[i].numpy())
+        m_true.append(mass_matrix_q(mj, data))
+        mujoco.mj_forward(mj, data)
+        e0.append(float(data.energy.sum()))
+        data.qpos[:] = q_to_qpos(qn[i].numpy())
+        data.qvel[:] = qd_to_qvel(qn[i].numpy(), qdn[i].numpy())
+        mujoco.mj_forward(mj, data)
+        e1.append(float(data.energy.sum()))
+    M_true = torch.as_tensor(np.stack(m_true))
+    model = model.double()
+    with torch.no_grad():
+        M = model.mass_matrix(q)
+        eig = torch.linalg.eigvalsh(M)
+        rel = (M - M_true).flatten(1).norm(dim=1) / M_true.flatten(1).norm(dim=1)
+        rel_j = (M[:, 6:, 6:] - M_true[:, 6:, 6:]).flatten(1).norm(dim=1) / M_true[:, 6:, 6:].flatten(1).norm(dim=1)
+        de_model = model.energy(qn, qdn) - model.energy(q, qd)
+    work = (td["torque"].double() * (qd[:, 6:] + qdn[:, 6:]) / 2).sum(1) * ds.dt
+    de_true = torch.as_tensor(e1) - torch.as_tensor(e0)
+
+    def corr(a: torch.Tensor, b: torch.Tensor) -> float:
+        a, b = a - a.mean(), b - b.mean()
+        d = float(a.norm() * b.norm())
+        return float((a * b).sum()) / d if d > 0 else float("nan")
+
+    return {
+        "mass_rel_frob": float(rel.mean()),
+        "mass_rel_frob_joints": float(rel_j.mean()),
+        "spd_fraction": float((eig[:, 0] > 0).double().mean()),
+        "min_eig": float(eig[:, 0].min()),
+        "energy_residual_rms": float((de_model - work).square().mean().sqrt()),
+        "energy_corr": corr(de_model, work),
+        "true_energy_residual_rms": float((de_true - work).square().mean().sqrt()),
+        "true_energy_corr": corr(de_true, work),
+        "work_rms": float(work.square().mean().sqrt()),
+        "states": float(len(q)),
+    }
+
+
+# ----------------------------------------------------------------------------- sample efficiency
+
+
+def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], full: OfflineDataset,
+                      win: dict[str, torch.Tensor], q_std: torch.Tensor, qd_std: torch.Tensor) -> list[dict[str, Any]]:
+    """Test errors vs training-set size (one-step error and the k = min(25, max horizon) state error);
+    trains where no ``--max-transitions`` checkpoint exists."""
+    from learners.train import TrainConfig, Trainer, make_task
+
+    n_full = len(full.index["train"])
+    sizes = sorted({s for s in cfg.sizes if s < n_full} | {n_full})
+    have = {(f.variant, f.seed, f.max_transitions): f for f in sorted(found, key=lambda f: f.version)}
+    rows = []
+    for v in cfg.variants:
+        for seed in seeds:
+            for size in sizes:
+                key = (v, seed, None if size == n_full else size)
+                f = have.get(key)
+                if f is not None:
+                    model, source = load_checkpoint(f.path).build(), str(f.path)
+                else:
+                    ds = OfflineDataset(full.td, full.collectors, full.episode_keys, full.data_hash,
+                                        DatasetConfig(val_fraction=full.cfg.val_fraction,
+                                                      test_fraction=full.cfg.test_fraction,
+                                                      max_transitions=size), full.dt)
+                    torch.manual_seed(seed)
+                    task = make_task(v, ds, hidden=cfg.hidden)
+                    torch.manual_seed(seed * 1000)
+                    tr = Trainer(task, ds, TrainConfig(steps=cfg.se_steps, batch_size=cfg.se_batch_size,
+                                                       eval_every=max(1, cfg.se_steps), seed=seed, device=cfg.device,
+                                                       hidden=cfg.hidden))
+                    tr.run(cfg.se_steps, progress=False)
+                    model, source = task.model.cpu().eval(), f"trained {cfg.se_steps} steps"
+                k = min(25, int(win["u"].shape[1]))
+                kk = kstep_errors(model, v, win, (k,), q_std, qd_std)
+                rows.append({"variant": v, "seed": seed, "n_train": size, "source": source,
+                             "test_one_step_err": one_step_error(model, v, full), "k": k,
+                             "state_err_k": kk[0]["state_err"], "base_pos_err_k": kk[0]["base_pos_err"]})
+                print(json.dumps({"sample_efficiency": rows[-1]}), file=sys.stderr, flush=True)
+    return rows
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def _read_curve(path: Path) -> list[dict[str, float]]:
+    f = path / "metrics.csv"
+    if not f.is_file():
+        return []
+    with open(f) as fh:
+        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(fh)]
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _mean(xs: list[float]) -> float:
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def _logy(ax: Any) -> None:
+    """Log y-axis when the axis holds positive data (an all-NaN panel stays linear)."""
+    ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), float) if math.isfinite(y) and y > 0]
+    if ys:
+        ax.set_yscale("log")
+
+
+def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], kstep: list[dict[str, Any]],
+             se: list[dict[str, Any]]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    colors: dict[str, Any] = {}
+
+    def color(v: str) -> Any:
+        if v not in colors:
+            colors[v] = f"C{len(colors)}"
+        return colors[v]
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (v, s), rows in sorted(curves.items()):
+        it = [r["iteration"] for r in rows if r.get("val_loss_norm", 0) > 0]
+        y = [r["val_loss_norm"] for r in rows if r.get("val_loss_norm", 0) > 0]
+        if it:
+            ax.plot(it, y, color=color(v), alpha=0.8, label=v if s == min(ss for vv, ss in curves if vv == v) else None)
+    _logy(ax)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("normalised validation dynamics loss")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "loss_curves.png", dpi=120)
+    plt.close(fig)
+    made.append("loss_curves.png")
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    for metric, ax in zip(("base_pos_err", "base_rot_err", "state_err"), axes):
+        by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+        for r in kstep:
+            by[r["variant"]][r["k"]].append(r[metric])
+        for v, d in by.items():
+            ks = sorted(d)
+            ys = [_mean(d[k]) for k in ks]
+            if any(math.isfinite(y) for y in ys):
+                ax.plot(ks, ys, "o-", color=color(v), label=v)
+        ax.set_xlabel("k (steps)")
+        ax.set_ylabel(metric)
+        _logy(ax)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(out / "kstep_error.png", dpi=120)
+    plt.close(fig)
+    made.append("kstep_error.png")
+
+    if se:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        for metric, ax in zip(("test_one_step_err", "state_err_k"), axes):
+            by2: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+            for r in se:
+                by2[r["variant"]][r["n_train"]].append(r[metric])
+            for v, d in by2.items():
+                ns = sorted(d)
+                ax.plot(ns, [_mean(d[n]) for n in ns], "o-", color=color(v), label=v)
+            ax.set_xscale("log")
+            _logy(ax)
+            ax.set_xlabel("training transitions")
+            ax.set_ylabel(metric)
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0].legend()
+        fig.tight_layout()
+        fig.savefig(out / "sample_efficiency.png", dpi=120)
+        plt.close(fig)
+        made.append("sample_efficiency.png")
+    return made
+
+
+def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]]) -> dict[str, Any]:
+    def at(v: str, k: int, metric: str) -> float:
+        return _mean([r[metric] for r in kstep if r["variant"] == v and r["k"] == k])
+
+    out: dict[str, Any] = {}
+    b, f = at("bnn", 25, "state_err"), at("lnn_fd", 25, "state_err")
+    if math.isfinite(b) and math.isfinite(f) and b > 0:
+        red = 1 - f / b
+        out["lnn_fd_vs_bnn_25_step"] = {"bnn_state_err": b, "lnn_fd_state_err": f, "reduction": red,
+                                         "claim": ">= 0.40", "holds": bool(red >= 0.4)}
+        bp, fp = at("bnn", 25, "base_pos_err"), at("lnn_fd", 25, "base_pos_err")
+        out["lnn_fd_vs_bnn_25_step"]["base_pos_reduction"] = 1 - fp / bp if bp > 0 else float("nan")
+    if se:
+        def err(v: str, n: int) -> float:
+            return _mean([r["test_one_step_err"] for r in se if r["variant"] == v and r["n_train"] == n])
+
+        ns = sorted({r["n_train"] for r in se})
+        n_max = ns[-1]
+        target = err("bnn", n_max)
+        smaller = [n for n in ns if n <= n_max / 10]
+        if smaller and math.isfinite(target):
+            n10 = smaller[-1]
+            e10 = err("lnn_fd", n10)
+            out["lnn_fd_tenth_data"] = {"bnn_n": n_max, "bnn_err": target, "lnn_fd_n": n10, "lnn_fd_err": e10,
+                                        "holds": bool(math.isfinite(e10) and e10 <= target)}
+    return out
+
+
+def evaluate(cfg: EvalConfig) -> dict[str, Any]:
+    """Everything ``loco eval-dynamics`` does; returns the ``eval.json`` content."""
+    bad = [v for v in cfg.variants if v not in VARIANTS]
+    if bad:
+        raise UserError(f"unknown dynamics variant {bad[0]!r}; choose from {', '.join(VARIANTS)}")
+    if not Path(cfg.checkpoints).is_dir():
+        raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}")
+    found = discover(cfg.checkpoints, cfg.variants)
+    chosen = main_checkpoints(found, cfg.seeds)
+    if not chosen and not cfg.sample_efficiency:
+        raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
+    split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
+    ds = OfflineDataset.from_archive(cfg.archive, DatasetConfig(val_fraction=split_cfg.get("val_fraction", 0.1),
+                                                               test_fraction=split_cfg.get("test_fraction", 0.1)))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    hmax = max(cfg.horizons)
+    win = true_windows(ds, hmax, cfg.max_windows)
+    q_std, qd_std = state_scales(ds)
+
+    kstep, physics, curves, warnings = [], [], {}, []
+    for (v, seed), f in sorted(chosen.items()):
+        if f.manifest.data_hash != ds.data_hash:
+            warnings.append(f"{f.path}: trained on data {f.manifest.data_hash[:19]}, evaluating on {ds.data_hash[:19]}")
+        model = load_checkpoint(f.path).build()
+        curves[(v, seed)] = _read_curve(f.path)
+        for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std):
+            kstep.append({"variant": v, "seed": seed, "version": f.version, **row})
+        if v in LNN_FULL:
+            physics.append({"variant": v, "seed": seed, "version": f.version,
+                            **physics_checks(model, ds, cfg.physics_states)})
+        print(json.dumps({"evaluated": v, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
+    seeds = sorted({s for _, s in chosen}) or list(cfg.seeds or (0,))
+    se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std) if cfg.sample_efficiency else []
+
+    _write_csv(out / "kstep.csv", kstep)
+    _write_csv(out / "physics.csv", physics)
+    _write_csv(out / "sample_efficiency.csv", se)
+    figures = _figures(out, curves, kstep, se)
+    result = {
+        "archive": str(cfg.archive),
+        "data_hash": ds.data_hash,
+        "test_episodes": ds.num_episodes("test"),
+        "test_transitions": len(ds.index["test"]),
+        "train_transitions": len(ds.index["train"]),
+        "windows": int(win["q"].shape[0]),
+        "checkpoints": {f"{v}/seed{s}": str(f.path) for (v, s), f in sorted(chosen.items())},
+        "kstep": kstep,
+        "physics": physics,
+        "sample_efficiency": se,
+        "claims": _claims(kstep, se),
+        "figures": figures,
+        "warnings": warnings,
+    }
+    (out / "eval.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    return result
+
+
+@entry_point("loco eval-dynamics")
+def main(argv: list[str]) -> int:
+    """``loco eval-dynamics`` entry point: writes ``<out>/eval.json`` and prints the claims."""
+    cfg = parse(EvalConfig, argv, "loco eval-dynamics", description=__doc__.split("\n\n")[0])
+    if not Path(cfg.archive).exists():
+        raise FileNotFoundError(f"no archive at {cfg.archive}")
+    result = evaluate(cfg)
+    print(json.dumps({"out": str(cfg.out), "claims": result["claims"]}, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

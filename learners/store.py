@@ -1,0 +1,466 @@
+"""Checkpoint store: ``checkpoints/<variant>/<version>/`` on disk, and over Zenoh.
+
+On disk (DESIGN.md)::
+
+    checkpoints/<variant>/<version>/weights.pt      torch.save({"state_dict", "config"}) - loads with
+                                                    torch.load(weights_only=True)
+    checkpoints/<variant>/<version>/manifest.json   schemas.manifest.CheckpointManifest (sha256 of weights)
+    checkpoints/<variant>/<version>/metrics.csv     training curve (optional)
+    checkpoints/<variant>/latest                    text file holding the newest version number
+
+A version directory is written under a temporary name and renamed into place, and ``latest`` is
+replaced atomically, so readers never see half a checkpoint.
+
+Over Zenoh, ``loco serve-checkpoints`` declares a queryable on ``loco/ckpt/**`` and answers
+``loco/ckpt/<variant>/<version>`` and ``loco/ckpt/<variant>/latest`` (wildcards answer every
+match) with one reply whose payload is an *envelope* (never pickle over the network)::
+
+    b"LOCOCKP1" | u64 big-endian manifest length | manifest JSON (utf-8) | raw weights.pt bytes
+
+:func:`fetch_checkpoint` verifies the weights against the manifest's sha256 before writing them to
+a local cache directory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import io
+import os
+import shutil
+import struct
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+import torch
+import tyro
+from torch import nn
+
+from pipeline.bus import BusConfig, ckpt_key, open_session
+from pipeline.cliutil import entry_point, parse
+from pipeline.errors import UserError
+from schemas.manifest import CheckpointManifest
+
+WEIGHTS_FILE = "weights.pt"
+MANIFEST_FILE = "manifest.json"
+LATEST_FILE = "latest"
+MAGIC = b"LOCOCKP1"
+_HEADER = struct.Struct(">Q")
+MAX_MANIFEST_BYTES = 1 << 24
+
+
+class CheckpointError(UserError):
+    """A checkpoint that cannot be trusted or found (sha mismatch, missing files, bad envelope)."""
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Lowercase hex sha256."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    """Lowercase hex sha256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def git_rev() -> str:
+    """The repository's git revision (``unknown`` outside a git checkout)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def versions(root: Path, variant: str) -> list[int]:
+    """Existing versions of ``variant`` under ``root``, ascending."""
+    d = Path(root) / variant
+    if not d.is_dir():
+        return []
+    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(
+    root: Path,
+    variant: str,
+    module: nn.Module,
+    model_cfg: dict[str, Any],
+    *,
+    train_config: dict[str, Any] | None = None,
+    data_hash: str = "unknown",
+    samples: int = 0,
+    wall_time_s: float = 0.0,
+    metrics: dict[str, float] | None = None,
+    extra_files: dict[str, bytes] | None = None,
+    version: int | None = None,
+) -> Path:
+    """Write a new checkpoint version and point ``latest`` at it.
+
+    Args:
+        root: checkpoint root (``checkpoints``).
+        variant: ``bnn``, ``lnn_fd``, ..., ``estimator``, ``actuator``, ``dreamer``.
+        module: the trained module; its ``state_dict`` (CPU tensors) is saved.
+        model_cfg: the config dict that rebuilds the module (``heads.build_module``).
+        train_config: recorded in the manifest's ``config`` (with ``model_cfg``).
+        data_hash, samples, wall_time_s, metrics: manifest fields (non-finite metrics dropped).
+        extra_files: more files for the version directory (e.g. ``metrics.csv``).
+        version: force a version number (default: newest + 1).
+
+    Returns:
+        the version directory.
+    """
+    import math
+
+    root = Path(root)
+    (root / variant).mkdir(parents=True, exist_ok=True)
+    forced = version is not None
+    version = (max(versions(root, variant), default=-1) + 1) if version is None else version
+    state = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+    buf = io.BytesIO()
+    torch.save({"state_dict": state, "config": {"variant": variant, "model_cfg": model_cfg}}, buf)
+    weights = buf.getvalue()
+    manifest = CheckpointManifest(
+        variant=variant,
+        version=version,
+        created_unix_ns=time.time_ns(),
+        git_rev=git_rev(),
+        config={"model_cfg": model_cfg, **(train_config or {})},
+        data_hash=data_hash or "unknown",
+        samples=int(samples),
+        wall_time_s=float(wall_time_s),
+        metrics={k: float(v) for k, v in (metrics or {}).items() if isinstance(v, int | float) and math.isfinite(v)},
+        weights_file=WEIGHTS_FILE,
+        sha256=sha256_bytes(weights),
+    )
+    tmp = Path(tempfile.mkdtemp(dir=root / variant, prefix=f".v{version}-"))
+    (tmp / WEIGHTS_FILE).write_bytes(weights)
+    (tmp / MANIFEST_FILE).write_text(manifest.to_json())
+    for name, data in (extra_files or {}).items():
+        (tmp / name).write_bytes(data)
+    while True:  # another writer may take the same number: never overwrite, take the next one
+        final = root / variant / str(version)
+        try:
+            os.rename(tmp, final)  # fails if ``final`` exists and is not empty
+            break
+        except OSError:
+            if not final.exists() or forced:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise CheckpointError(f"cannot write checkpoint {final}") from None
+            version += 1
+            manifest = dataclasses.replace(manifest, version=version)
+            (tmp / MANIFEST_FILE).write_text(manifest.to_json())
+    _atomic_write(root / variant / LATEST_FILE, f"{max(versions(root, variant))}\n".encode())
+    return final
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A verified checkpoint read from disk.
+
+    Attributes:
+        path: version directory.
+        manifest: its :class:`CheckpointManifest`.
+        state_dict: name -> tensor.
+        config: ``{"variant": ..., "model_cfg": {...}}`` stored with the weights.
+    """
+
+    path: Path
+    manifest: CheckpointManifest
+    state_dict: dict[str, torch.Tensor] = field(repr=False)
+    config: dict[str, Any]
+
+    @property
+    def variant(self) -> str:
+        return self.manifest.variant
+
+    def build(self) -> nn.Module:
+        """The module, rebuilt from its config with the weights loaded, in eval mode."""
+        from learners.heads import build_module
+
+        module = build_module(self.config["variant"], self.config.get("model_cfg"))
+        module.load_state_dict(self.state_dict)
+        return module.eval()
+
+
+def resolve_dir(path_or_dir: Path, version: int | str | None = None) -> Path:
+    """``checkpoints/<variant>`` (-> its latest, or ``version``), a version dir, or a weights file
+    -> the version directory."""
+    p = Path(path_or_dir)
+    if p.is_file():
+        return p.parent
+    if not p.exists():
+        raise FileNotFoundError(f"no checkpoint at {p}")
+    if (p / MANIFEST_FILE).is_file():
+        return p
+    if version is not None and version != "latest":
+        d = p / str(version)
+        if not d.is_dir():
+            raise FileNotFoundError(f"no checkpoint version {version} under {p}")
+        return d
+    latest = p / LATEST_FILE
+    if latest.is_file():
+        d = p / latest.read_text().strip()
+        if (d / MANIFEST_FILE).is_file():
+            return d
+    vs = versions(p.parent, p.name)
+    if not vs:
+        raise FileNotFoundError(f"no checkpoint versions under {p}")
+    return p / str(vs[-1])
+
+
+def read_manifest(path_or_dir: Path) -> CheckpointManifest:
+    """The manifest of a checkpoint (no weights read)."""
+    d = resolve_dir(path_or_dir)
+    return CheckpointManifest.from_json((d / MANIFEST_FILE).read_text())
+
+
+def decode_weights(data: bytes) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """``weights.pt`` bytes -> (state_dict, config) with ``torch.load(weights_only=True)``."""
+    obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    if not isinstance(obj, dict) or "state_dict" not in obj:
+        raise CheckpointError("weights file does not hold a {'state_dict', 'config'} dict")
+    return obj["state_dict"], dict(obj.get("config") or {})
+
+
+def load_checkpoint(path_or_dir: Path, expected_sha: str | None = None, version: int | str | None = None) -> Checkpoint:
+    """Read and verify a checkpoint.
+
+    Args:
+        path_or_dir: ``checkpoints/<variant>`` (latest), ``checkpoints/<variant>/<version>``, or the
+            weights file.
+        expected_sha: if given, the weights' sha256 must equal it (as well as the manifest's).
+        version: with a variant directory, pick this version instead of latest.
+
+    Raises:
+        CheckpointError: the weights do not match the manifest's (or ``expected_sha``'s) sha256.
+        FileNotFoundError: nothing there.
+    """
+    d = resolve_dir(path_or_dir, version)
+    manifest = CheckpointManifest.from_json((d / MANIFEST_FILE).read_text())
+    data = (d / manifest.weights_file).read_bytes()
+    got = sha256_bytes(data)
+    if got != manifest.sha256:
+        raise CheckpointError(f"{d / manifest.weights_file}: sha256 {got[:12]}... does not match the manifest's "
+                              f"{manifest.sha256[:12]}...; refusing to load")
+    if expected_sha is not None and got != expected_sha:
+        raise CheckpointError(f"{d / manifest.weights_file}: sha256 {got[:12]}... is not the expected "
+                              f"{expected_sha[:12]}...; refusing to load")
+    state_dict, config = decode_weights(data)
+    return Checkpoint(d, manifest, state_dict, config)
+
+
+def load_model(path_or_dir: Path, expected_sha: str | None = None) -> nn.Module:
+    """Shortcut: :func:`load_checkpoint` + :meth:`Checkpoint.build`."""
+    return load_checkpoint(path_or_dir, expected_sha).build()
+
+
+# ----------------------------------------------------------------------------- envelope
+
+
+def encode_envelope(manifest_json: str | bytes, weights: bytes) -> bytes:
+    """``MAGIC | u64 len | manifest | weights``."""
+    m = manifest_json.encode() if isinstance(manifest_json, str) else manifest_json
+    return MAGIC + _HEADER.pack(len(m)) + m + weights
+
+
+def decode_envelope(payload: bytes) -> tuple[CheckpointManifest, bytes]:
+    """Inverse of :func:`encode_envelope`; verifies the weights' sha256 against the manifest.
+
+    Raises:
+        CheckpointError: bad magic, truncated envelope, invalid manifest or sha mismatch.
+    """
+    head = len(MAGIC) + _HEADER.size
+    if len(payload) < head or payload[: len(MAGIC)] != MAGIC:
+        raise CheckpointError("not a checkpoint envelope (bad magic)")
+    (n,) = _HEADER.unpack_from(payload, len(MAGIC))
+    if n > MAX_MANIFEST_BYTES or head + n > len(payload):
+        raise CheckpointError("truncated checkpoint envelope")
+    try:
+        manifest = CheckpointManifest.from_json(payload[head : head + n])
+    except Exception as err:
+        raise CheckpointError(f"bad manifest in envelope: {err}") from None
+    weights = payload[head + n :]
+    got = sha256_bytes(weights)
+    if got != manifest.sha256:
+        raise CheckpointError(f"checkpoint {manifest.variant}/{manifest.version}: weights sha256 {got[:12]}... "
+                              f"does not match the manifest's {manifest.sha256[:12]}...; refused")
+    return manifest, weights
+
+
+# ----------------------------------------------------------------------------- serving
+
+
+def _parse_key(key: str) -> tuple[str, str] | None:
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[:2] != ["loco", "ckpt"]:
+        return None
+    return parts[2], parts[3]
+
+
+class CheckpointServer:
+    """A Zenoh queryable on ``loco/ckpt/**`` serving the checkpoints under ``root``.
+
+    Every reply's weights are re-hashed against the manifest before they go out; a checkpoint that
+    fails its sha is answered with ``reply_err`` instead.
+    """
+
+    def __init__(self, session: Any, root: Path) -> None:
+        self.root = Path(root)
+        self.session = session
+        self.served = 0
+        self._lock = threading.Lock()
+        self.queryable = session.declare_queryable("loco/ckpt/**", self._on_query)
+
+    def _candidates(self) -> list[tuple[str, str, Path]]:
+        out: list[tuple[str, str, Path]] = []
+        if not self.root.is_dir():
+            return out
+        for vdir in sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            vs = versions(self.root, vdir.name)
+            for v in vs:
+                out.append((vdir.name, str(v), vdir / str(v)))
+            if vs:
+                with contextlib.suppress(FileNotFoundError):
+                    out.append((vdir.name, "latest", resolve_dir(vdir)))
+        return out
+
+    def _on_query(self, query: Any) -> None:
+        import zenoh
+
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        for variant, version, d in self._candidates():
+            try:
+                key = zenoh.KeyExpr(ckpt_key(variant, int(version) if version.isdigit() else version))
+            except UserError:
+                continue
+            if not asked.intersects(key):
+                continue
+            try:
+                manifest_text = (d / MANIFEST_FILE).read_bytes()
+                manifest = CheckpointManifest.from_json(manifest_text)
+                weights = (d / manifest.weights_file).read_bytes()
+                if sha256_bytes(weights) != manifest.sha256:
+                    query.reply_err(f"{variant}/{version}: weights do not match their manifest sha256")
+                    continue
+                query.reply(key, encode_envelope(manifest_text, weights))
+                with self._lock:
+                    self.served += 1
+            except Exception as err:  # one bad checkpoint must not kill the service
+                query.reply_err(f"{variant}/{version}: {type(err).__name__}: {err}")
+
+    def close(self) -> None:
+        self.queryable.undeclare()
+
+
+def fetch_checkpoint(session: Any, variant: str, version: int | str = "latest", timeout: float = 10.0,
+                     cache_dir: Path = Path(".cache/checkpoints")) -> Path:
+    """Get one checkpoint over Zenoh, verify it, and write it under ``cache_dir``.
+
+    Args:
+        session: an open ``zenoh.Session``.
+        variant: checkpoint variant.
+        version: int or ``"latest"``.
+        timeout: seconds to wait for replies.
+        cache_dir: where ``<variant>/<version>/{manifest.json, weights.pt}`` is written.
+
+    Returns:
+        the cached version directory (load it with :func:`load_checkpoint`).
+
+    Raises:
+        CheckpointError: no reply, an error reply, or weights failing the sha256 check.
+    """
+    key = ckpt_key(variant, version)
+    errors: list[str] = []
+    for reply in session.get(key, timeout=timeout):
+        if reply.ok is None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+            continue
+        manifest, weights = decode_envelope(reply.ok.payload.to_bytes())
+        if manifest.variant != variant or (version != "latest" and int(version) != manifest.version):
+            errors.append(f"reply for {manifest.variant}/{manifest.version} to a query for {key}")
+            continue
+        d = Path(cache_dir) / manifest.variant / str(manifest.version)
+        d.mkdir(parents=True, exist_ok=True)
+        _atomic_write(d / manifest.weights_file, weights)
+        _atomic_write(d / MANIFEST_FILE, manifest.to_json().encode())
+        return d
+    detail = "; ".join(errors) if errors else f"no reply within {timeout} s"
+    raise CheckpointError(f"cannot fetch {key}: {detail}")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """``loco serve-checkpoints``: answer ``loco/ckpt/<variant>/<version|latest>`` queries."""
+
+    root: Path = Path("checkpoints")
+    """Checkpoint root directory."""
+    bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
+    """Zenoh session options."""
+    duration_s: float | None = None
+    """Stop after this many seconds (default: run until interrupted)."""
+
+
+@entry_point("loco serve-checkpoints")
+def serve_main(argv: list[str]) -> int:
+    """Serve checkpoints over a Zenoh queryable until interrupted."""
+    cfg = parse(ServeConfig, argv, "loco serve-checkpoints")
+    if not cfg.root.is_dir():
+        raise FileNotFoundError(f"no checkpoint root at {cfg.root}")
+    session = open_session(cfg.bus)
+    server = CheckpointServer(session, cfg.root)
+    print(f"loco serve-checkpoints: serving {cfg.root} on loco/ckpt/** (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    start = time.monotonic()
+    try:
+        while cfg.duration_s is None or time.monotonic() - start < cfg.duration_s:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+        session.close()
+    return 0
+
+
+__all__ = [
+    "Checkpoint",
+    "CheckpointError",
+    "CheckpointServer",
+    "ServeConfig",
+    "decode_envelope",
+    "encode_envelope",
+    "fetch_checkpoint",
+    "load_checkpoint",
+    "load_model",
+    "read_manifest",
+    "resolve_dir",
+    "save_checkpoint",
+    "serve_main",
+    "sha256_file",
+    "versions",
+]

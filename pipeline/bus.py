@@ -1,0 +1,233 @@
+"""The Zenoh bus: the one place that builds session configs and key expressions.
+
+Every process (router, collector, recorder, learners' checkpoint service) opens its session through
+:func:`open_session` with a :class:`BusConfig`, and every CLI embeds that config with
+``Annotated[BusConfig, tyro.conf.OmitArgPrefixes]`` so they all accept the same flags::
+
+    --mode peer|client|router   --connect EP [EP ...]   --listen EP [EP ...]   --zenoh-config FILE
+
+Defaults keep everything on loopback: peers listen on ``tcp/127.0.0.1:0`` (an ephemeral port, so
+gossip can hand out direct links between processes on this host) and connect to the router at
+``tcp/127.0.0.1:7447``; multicast scouting is off. ``--zenoh-config`` loads a Zenoh JSON5 file first
+(TLS / mTLS, user-password, access control, buffer sizes: all config-only in Zenoh); flags given on
+the command line override it; a flag left unset keeps the file's value, and where neither says
+anything the loopback default applies (never Zenoh's own default, which binds every interface).
+Other defaults applied unless the file sets them: multicast scouting off, timestamping on (advanced
+publisher caches), peers keep retrying their connect endpoints, a blocked ``BLOCK`` publisher waits
+up to 60 s (Zenoh: 5 s) before its link is closed, so back-pressure slows collectors down instead of
+cutting them off, and Zenoh's shared-memory transport is off: with it, publishers of multi-MB
+batches stalled until their link was closed whenever the recorder fell behind (reproduced with two
+advanced publishers and a slow subscriber; without it, none of 3 runs stalled and loopback TCP still
+carries ~0.5 GB/s).
+
+Key expressions (DESIGN.md): ``loco/<run>/tx/<collector>`` transition batches,
+``loco/<run>/ev/<collector>`` events, ``loco/<run>/alive/<collector>`` liveliness tokens,
+``loco/ckpt/<variant>/<version>`` and ``loco/ckpt/<variant>/latest`` checkpoints; and
+``loco/<run>/replay/<collector>``, each collector's queryable for re-sending cached batches.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+from pipeline.errors import UserError
+
+if TYPE_CHECKING:
+    import zenoh
+
+Mode = Literal["peer", "client", "router"]
+
+LOOPBACK = "127.0.0.1"
+ROUTER_PORT = 7447
+LOCAL_ROUTER = f"tcp/{LOOPBACK}:{ROUTER_PORT}"
+"""Where ``loco router`` listens by default and where peers connect by default."""
+EPHEMERAL_LISTEN = f"tcp/{LOOPBACK}:0"
+BLOCK_WAIT_BEFORE_CLOSE_US = 60_000_000
+"""How long a ``CongestionControl.BLOCK`` put may wait for queue space before Zenoh closes the link."""
+
+# Same character set as schemas.ID_PATTERN: safe in key expressions and file names.
+_CHUNK_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:+@=-]{0,127}")
+_ENDPOINT_RE = re.compile(r"[a-z0-9]+/\S+")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the Zenoh bus (flags shared by every ``loco`` command)."""
+
+    mode: Mode | None = None
+    """Zenoh session mode; unset: the config file's mode, else ``peer`` (``router`` for loco router)."""
+    connect: tuple[str, ...] | None = None
+    """Endpoints to connect to, e.g. ``tcp/127.0.0.1:7447``; unset: the file's, else the command's
+    default (peers: the local router ``tcp/127.0.0.1:7447``; routers: none)."""
+    listen: tuple[str, ...] | None = None
+    """Endpoints to listen on; unset: the file's, else the command's default (peers:
+    ``tcp/127.0.0.1:0``; ``loco router``: ``tcp/127.0.0.1:7447``). Give none (``--listen``) to not listen."""
+    zenoh_config: Path | None = None
+    """A Zenoh JSON5 config file loaded first (TLS, user/password, ACL, tuning); flags override it."""
+
+
+@dataclass(frozen=True)
+class BusDefaults:
+    """What a command uses for settings that neither the flags nor the config file give."""
+
+    mode: Mode = "peer"
+    connect: tuple[str, ...] = (LOCAL_ROUTER,)
+    listen: tuple[str, ...] = (EPHEMERAL_LISTEN,)
+
+
+PEER_DEFAULTS = BusDefaults()
+ROUTER_DEFAULTS = BusDefaults(mode="router", connect=(), listen=(LOCAL_ROUTER,))
+
+
+def _check_endpoints(endpoints: tuple[str, ...], flag: str) -> list[str]:
+    for endpoint in endpoints:
+        if not _ENDPOINT_RE.fullmatch(endpoint):
+            raise UserError(f"{flag} {endpoint!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447")
+    return list(endpoints)
+
+
+def _file_sets(conf: zenoh.Config, key: str) -> bool:
+    """True when the loaded file changed ``key`` from Zenoh's built-in default."""
+    import zenoh
+
+    return conf.get_json(key) != zenoh.Config().get_json(key)
+
+
+def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh.Config:
+    """The ``zenoh.Config`` for ``bus``: file first, then flags, then loopback defaults.
+
+    Raises:
+        UserError: unreadable or invalid config file, malformed endpoint.
+        FileNotFoundError: the config file does not exist.
+    """
+    import zenoh
+
+    if bus.zenoh_config is not None:
+        path = Path(bus.zenoh_config)
+        if not path.is_file():
+            raise FileNotFoundError(f"no Zenoh config file at {path}")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except Exception as err:  # zenoh raises ZError with a multi-line message
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise UserError(f"bad Zenoh config {path}: {first}") from None
+    else:
+        conf = zenoh.Config()
+    from_file = bus.zenoh_config is not None
+
+    def resolve(key: str, flag_value: object, default: object) -> object | None:
+        if flag_value is not None:
+            return flag_value
+        if from_file and _file_sets(conf, key):
+            return None  # keep the file's value
+        return default
+
+    mode = resolve("mode", bus.mode, defaults.mode)
+    if mode is not None:
+        conf.insert_json5("mode", json.dumps(mode))
+    effective_mode = mode if mode is not None else json.loads(conf.get_json("mode"))
+    connect = resolve("connect/endpoints", bus.connect, defaults.connect)
+    if connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(_check_endpoints(tuple(connect), "--connect")))
+    listen = resolve("listen/endpoints", bus.listen, defaults.listen)
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(_check_endpoints(tuple(listen), "--listen")))
+    if not (from_file and _file_sets(conf, "scouting/multicast/enabled")):
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if effective_mode != "client" and not (from_file and _file_sets(conf, "connect/exit_on_failure")):
+        # keep retrying configured endpoints: a collector may start before its router / recorder
+        conf.insert_json5("connect/exit_on_failure", "false")
+    block_key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    if not (from_file and _file_sets(conf, block_key)):
+        # Zenoh closes a link whose BLOCK publisher waited 5 s for queue space; a recorder busy with a
+        # disk stall or a loaded machine must slow collectors down, not cut them off
+        conf.insert_json5(block_key, str(BLOCK_WAIT_BEFORE_CLOSE_US))
+    if not (from_file and _file_sets(conf, "transport/shared_memory/enabled")):
+        # measured here: with Zenoh's automatic shared-memory transport, BLOCK publishers of large
+        # batches stall for good (until the link is closed) when the subscriber falls behind
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+    if not (from_file and _file_sets(conf, "timestamping/enabled")):
+        conf.insert_json5("timestamping/enabled", "true")  # advanced pub/sub caches need timestamps
+    return conf
+
+
+def open_session(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh.Session:
+    """Open a Zenoh session for ``bus`` (see :func:`build_config`)."""
+    import zenoh
+
+    conf = build_config(bus, defaults)
+    if os.environ.get("RUST_LOG"):  # opt-in Zenoh logging (to stdout, Zenoh's choice) for debugging
+        zenoh.init_log_from_env_or("warn")
+    try:
+        return zenoh.open(conf)
+    except Exception as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise UserError(f"cannot open Zenoh session: {first}") from None
+
+
+# ------------------------------------------------------------------------------- key expressions
+
+
+def _chunk(value: str, name: str) -> str:
+    if not isinstance(value, str) or not (value == "*" or _CHUNK_RE.fullmatch(value)):
+        raise UserError(f"{name} {value!r} must match {_CHUNK_RE.pattern} (or be '*')")
+    return value
+
+
+def tx_key(run: str, collector: str = "*") -> str:
+    """``loco/<run>/tx/<collector>``: transition batches (``collector='*'`` matches all)."""
+    return f"loco/{_chunk(run, 'run id')}/tx/{_chunk(collector, 'collector id')}"
+
+
+def ev_key(run: str, collector: str = "*") -> str:
+    """``loco/<run>/ev/<collector>``: episode and lifecycle events."""
+    return f"loco/{_chunk(run, 'run id')}/ev/{_chunk(collector, 'collector id')}"
+
+
+def alive_key(run: str, collector: str = "*") -> str:
+    """``loco/<run>/alive/<collector>``: a collector's liveliness token."""
+    return f"loco/{_chunk(run, 'run id')}/alive/{_chunk(collector, 'collector id')}"
+
+
+def replay_key(run: str, collector: str = "*") -> str:
+    """``loco/<run>/replay/<collector>``: a collector's queryable that re-sends cached batches.
+
+    Selector parameters ``first`` and ``last`` (inclusive seq range); each reply is one batch payload.
+    The recorder uses it to fill gaps that Zenoh's own history / recovery left.
+    """
+    return f"loco/{_chunk(run, 'run id')}/replay/{_chunk(collector, 'collector id')}"
+
+
+def ckpt_key(variant: str, version: int | str = "latest") -> str:
+    """``loco/ckpt/<variant>/<version>`` (an int >= 0, ``latest`` or ``*``)."""
+    if isinstance(version, bool) or not (
+        (isinstance(version, int) and version >= 0) or version in ("latest", "*")
+    ):
+        raise UserError(f"checkpoint version must be an int >= 0, 'latest' or '*', got {version!r}")
+    return f"loco/ckpt/{_chunk(variant, 'variant')}/{version}"
+
+
+def collector_of(key: str) -> str:
+    """The last chunk of a ``loco/<run>/<kind>/<collector>`` key expression."""
+    return str(key).rsplit("/", 1)[-1]
+
+
+# ------------------------------------------------------------------------------------ ports
+
+
+def free_port(host: str = LOOPBACK) -> int:
+    """A TCP port that was free on ``host`` a moment ago (for tests and ``loco launch``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def tcp_endpoint(port: int, host: str = LOOPBACK) -> str:
+    """``tcp/<host>:<port>``."""
+    return f"tcp/{host}:{port}"

@@ -1,0 +1,289 @@
+"""``loco launch``: a router, a recorder and K collectors as separate processes on loopback.
+
+Each child is ``python -m pipeline.cli <command> ...`` in its own process group (so a Ctrl-C reaches
+only this launcher, which then stops the children in order: collectors first, so their stop events
+and last batches reach the recorder, then the recorder, then the router). Their output goes to
+``<out>/<run_id>/logs/<name>.{out,err}``. While they run, one refreshing line shows transitions/s per
+collector, totals, missing and quarantined batches and lost collectors (read from the recorder's
+``manifest.json``). When all collectors are done the recorder finishes (``--until-collectors-stop K``),
+and the launcher prints the recorder's JSON summary as its last line and exits with its status.
+
+Example::
+
+    loco launch --collectors 3 --envs 4 --policy scripted --transitions 20000
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import IO, Any, Literal
+
+from collectors.policies import PolicyKind
+from pipeline.bus import free_port, tcp_endpoint
+from pipeline.cliutil import entry_point, parse
+from pipeline.errors import UserError
+from schemas import ID_PATTERN, RunManifest, SchemaError
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """Start a router, a recorder and K collectors on loopback."""
+
+    run_id: str | None = None
+    """Run id (default: run-<YYYYmmdd-HHMMSS>)."""
+    out: Path = Path("runs")
+    """Parent directory of the recording (``<out>/<run_id>/``)."""
+    collectors: int = 2
+    """Number of collector processes."""
+    envs: int = 4
+    """Robots per collector."""
+    policy: PolicyKind = "scripted"
+    """Collector policy."""
+    checkpoint: Path | None = None
+    """Expert checkpoint directory (with --policy expert)."""
+    noise: float = 0.0
+    """Gaussian exploration noise std on the collectors' actions."""
+    batch: int = 64
+    """Control steps per message."""
+    transitions: int | None = None
+    """Rows per collector before it stops (default: run until --seconds or Ctrl-C)."""
+    seconds: float | None = None
+    """Wall time per collector before it stops (s)."""
+    seed: int = 0
+    """Collector i uses seed + i."""
+    port: int = 0
+    """Router port on 127.0.0.1 (0: a free one)."""
+    compression: Literal["zstd", "lz4", "none"] = "lz4"
+    """Recorder chunk compression (zstd, lz4, none)."""
+    refresh_s: float = 0.5
+    """Progress refresh period (s)."""
+    stop_timeout_s: float = 20.0
+    """After a stop request, how long each child may take before SIGTERM, then SIGKILL."""
+    progress: bool = True
+    """Show the progress line on stderr."""
+
+
+@dataclass
+class Child:
+    """A started child process and its log files."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    out_path: Path
+    err_path: Path
+    files: tuple[IO[bytes], IO[bytes]]
+
+    def last_json(self) -> dict[str, Any] | None:
+        """The last JSON object line the child printed on stdout."""
+        try:
+            lines = self.out_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            try:
+                value = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(value, dict):
+                return value
+        return None
+
+
+def spawn(name: str, args: list[str], log_dir: Path) -> Child:
+    """Start ``python -m pipeline.cli *args`` in its own session, logging to ``log_dir/name.{out,err}``."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    out_path, err_path = log_dir / f"{name}.out", log_dir / f"{name}.err"
+    out, err = open(out_path, "wb"), open(err_path, "wb")  # noqa: SIM115 - closed in stop_child
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.cli", *args], stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+        start_new_session=True, env=env,
+    )
+    return Child(name, proc, out_path, err_path, (out, err))
+
+
+def stop_child(child: Child, timeout_s: float, first: int = signal.SIGINT) -> int:
+    """Signal ``child`` (``first``, then SIGTERM, then SIGKILL, ``timeout_s`` apart); its exit code."""
+    for sig in (first, signal.SIGTERM, signal.SIGKILL):
+        if child.proc.poll() is not None:
+            break
+        try:
+            if sig == signal.SIGKILL:  # leave a stack dump in its log first (see faulthandler in the CLIs)
+                child.proc.send_signal(signal.SIGUSR1)
+                time.sleep(0.5)
+            child.proc.send_signal(sig)
+        except ProcessLookupError:
+            break
+        try:
+            child.proc.wait(timeout_s if sig != signal.SIGKILL else 10)
+        except subprocess.TimeoutExpired:
+            continue
+    for f in child.files:
+        f.close()
+    return child.proc.wait()
+
+
+class Progress:
+    """One refreshing status line from the recorder's manifest."""
+
+    def __init__(self, manifest_path: Path, enabled: bool) -> None:
+        self.path = manifest_path
+        self.enabled = enabled
+        self.prev: dict[str, tuple[float, int]] = {}
+        self.rates: dict[str, float] = {}
+        self.tty = sys.stderr.isatty()
+        self.last_print = 0.0
+
+    def line(self) -> str | None:
+        try:
+            manifest = RunManifest.from_json(self.path.read_text())
+        except (OSError, SchemaError, UnicodeDecodeError):
+            return None
+        now = time.monotonic()
+        parts = []
+        for cid, acct in sorted(manifest.collectors.items()):
+            t0, n0 = self.prev.get(cid, (now, acct.transitions))
+            if now - t0 >= 0.2:
+                self.rates[cid] = (acct.transitions - n0) / (now - t0)
+                self.prev[cid] = (now, acct.transitions)
+            elif cid not in self.prev:
+                self.prev[cid] = (now, acct.transitions)
+            state = " stopped" if acct.stopped else (" LOST" if acct.lost else "")
+            parts.append(f"{cid} {self.rates.get(cid, 0.0):,.0f}/s{state}")
+        accounts = manifest.collectors.values()
+        total = sum(a.transitions for a in accounts)
+        missing = sum(a.missing for a in accounts)
+        quarantined = sum(a.quarantined for a in accounts)
+        return (f"{' | '.join(parts) or 'waiting for collectors'} || total {total:,} transitions, "
+                f"{sum(self.rates.values()):,.0f}/s, missing {missing}, quarantined {quarantined}, "
+                f"segments {len(manifest.segments)}")
+
+    def show(self, force: bool = False) -> None:
+        """Refresh the line (on a terminal), or print it every 5 s (and when ``force``d) into a log."""
+        if not self.enabled:
+            return
+        text = self.line()
+        if text is None:
+            return
+        if self.tty:
+            print(f"\r\x1b[K{text}", end="", file=sys.stderr, flush=True)
+        elif force or time.monotonic() - self.last_print >= 5.0:  # logs: a line every 5 s
+            print(text, file=sys.stderr, flush=True)
+            self.last_print = time.monotonic()
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr, flush=True)
+
+
+def _check(cfg: LaunchConfig, run_id: str) -> None:
+    if not ID_PATTERN.fullmatch(run_id):
+        raise UserError(f"--run-id {run_id!r} must match {ID_PATTERN.pattern}")
+    if cfg.collectors < 1 or cfg.envs < 1 or cfg.batch < 1:
+        raise UserError("--collectors, --envs and --batch must be >= 1")
+    if not 0 <= cfg.port < 65536:
+        raise UserError("--port must be in 0..65535")
+
+
+def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, Any] | None]:
+    """Run everything; returns the recorder's exit code and summary."""
+    run_id = cfg.run_id or datetime.now().strftime("run-%Y%m%d-%H%M%S")
+    _check(cfg, run_id)
+    run_dir = Path(cfg.out) / run_id
+    log_dir = run_dir / "logs"
+    endpoint = tcp_endpoint(cfg.port or free_port())
+    bus = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+    children: list[Child] = []
+    router = spawn("router", ["router", "--listen", endpoint], log_dir)
+    children.append(router)
+    recorder_args = ["record", "--run-id", run_id, "--out", str(cfg.out), "--compression", cfg.compression,
+                     "--until-collectors-stop", str(cfg.collectors), *bus]
+    recorder = spawn("recorder", recorder_args, log_dir)
+    children.append(recorder)
+    collectors = []
+    for i in range(cfg.collectors):
+        args = ["collect", "--run-id", run_id, "--collector-id", f"c{i}", "--envs", str(cfg.envs),
+                "--policy", cfg.policy, "--noise", str(cfg.noise), "--batch", str(cfg.batch),
+                "--seed", str(cfg.seed + i), *bus]
+        if cfg.checkpoint is not None:
+            args += ["--checkpoint", str(cfg.checkpoint)]
+        if cfg.transitions is not None:
+            args += ["--transitions", str(cfg.transitions)]
+        if cfg.seconds is not None:
+            args += ["--seconds", str(cfg.seconds)]
+        collectors.append(spawn(f"c{i}", args, log_dir))
+    children += collectors
+    print(json.dumps({"launch": run_id, "dir": str(run_dir), "router": endpoint,
+                      "pids": {c.name: c.proc.pid for c in children}}), flush=True)
+    progress = Progress(run_dir / "manifest.json", cfg.progress)
+    try:
+        while not interrupted[0]:
+            if recorder.proc.poll() is not None:
+                break
+            if all(c.proc.poll() is not None for c in collectors):
+                break  # the recorder ends itself once their stop events are in (waited for below)
+            if router.proc.poll() is not None:
+                print(f"loco launch: the router exited ({router.proc.returncode}); see {router.err_path}",
+                      file=sys.stderr)
+                break
+            progress.show()
+            time.sleep(cfg.refresh_s)
+    finally:
+        progress.show(force=True)
+        progress.close()
+        limited = cfg.transitions is not None or cfg.seconds is not None
+        if limited and not interrupted[0]:  # they end by themselves: give them time to flush and linger
+            deadline = time.monotonic() + cfg.stop_timeout_s
+            for child in collectors:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    child.proc.wait(max(0.1, deadline - time.monotonic()))
+        for child in collectors:  # stop the rest at once, then wait for each
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGINT)
+        for child in collectors:
+            stop_child(child, cfg.stop_timeout_s)
+        if recorder.proc.poll() is None:
+            with contextlib.suppress(subprocess.TimeoutExpired):  # it ends itself once every stop is in
+                recorder.proc.wait(min(cfg.stop_timeout_s, 5.0) if interrupted[0] else cfg.stop_timeout_s)
+        code = stop_child(recorder, cfg.stop_timeout_s)
+        stop_child(router, cfg.stop_timeout_s)
+    for child in collectors:
+        if child.proc.returncode not in (0, None):
+            print(f"loco launch: {child.name} exited with {child.proc.returncode}; see {child.err_path}",
+                  file=sys.stderr)
+    return code, recorder.last_json()
+
+
+@entry_point("loco launch")
+def main(argv: list[str]) -> int:
+    """``loco launch``: prints a start line, then the recorder's summary as the last line."""
+    cfg = parse(LaunchConfig, argv, "loco launch", description=__doc__.split("\n\n")[0])
+    interrupted = [False]
+
+    def handler(signum: int, frame: object) -> None:
+        interrupted[0] = True
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    code, summary = launch(cfg, interrupted)
+    if summary is not None:
+        print(json.dumps(summary), flush=True)
+    else:
+        print("loco launch: the recorder printed no summary", file=sys.stderr)
+        return code or 1
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

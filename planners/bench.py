@@ -1,0 +1,118 @@
+"""``loco bench planner``: controller frequency of MPPI per dynamics variant and preset.
+
+For every (variant, preset) it runs a short closed loop in MuJoCo (one robot, privileged state,
+0.5 m/s forward command; falls reset the episode and the planner) and times each control step's
+``plan()`` call. One JSON line per pair::
+
+    {"bench": "planner", "variant": "lnn_fd", "preset": "realtime", "median_hz": ..., "p25_hz": ...,
+     "p75_hz": ..., "min_hz": ..., "max_hz": ..., "steps": ..., "weights": "trained"|"random", ...}
+
+``weights`` says whether the dynamics came from a checkpoint under ``--checkpoints`` or are
+untrained but correctly shaped (timing does not depend on the weights' values). The ``*_hz``
+fields are wall clock; ``cpu_median_hz`` uses the process's CPU time, i.e. what the plan costs on
+an idle core (the machines are shared, so compare variants within one run).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from pipeline.bench import emit
+from pipeline.cliutil import entry_point, parse
+from pipeline.sim.config import CommandConfig, EnvConfig
+from pipeline.sim.env import Go1BatchEnv
+from pipeline.sim.policies import COMMAND_SLICE
+from planners.controller import Controller, obs_config_for
+from planners.loading import LocalSource, load_components
+from planners.mppi import MPPIConfig
+from planners.service import hz_stats
+
+BenchVariant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "oracle"]
+
+
+@dataclass(frozen=True)
+class PlannerBenchConfig:
+    """``loco bench planner``: plan() frequency per variant and preset (JSON lines)."""
+
+    variants: tuple[BenchVariant, ...] = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
+    """Dynamics variants to time (``oracle`` = MuJoCo as the model)."""
+    presets: tuple[Literal["default", "realtime", "oracle", "test"], ...] = ("realtime", "default")
+    """MPPI presets to time."""
+    steps: int = 50
+    """Timed control steps per (variant, preset) for presets faster than 0.05 s per plan."""
+    slow_steps: int = 5
+    """Timed control steps for slower presets (``default``: 24k sample-steps per plan)."""
+    warmup: int = 3
+    """Untimed steps first."""
+    checkpoints: Path = Path("checkpoints")
+    """Use trained checkpoints from here where they exist."""
+    threads: int = 1
+    """torch threads."""
+    seed: int = 0
+
+
+def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
+    """Time ``plan()`` over a short closed loop; returns the JSON record."""
+    source = LocalSource(cfg.checkpoints) if cfg.checkpoints.is_dir() else None
+    comps = load_components(variant, source, allow_random=True, want_estimator=False)
+    mppi = MPPIConfig.preset(preset, seed=cfg.seed)
+    sample_steps = mppi.samples * mppi.iterations * mppi.horizon
+    steps = cfg.steps if sample_steps <= 2000 else cfg.slow_steps
+    env = Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed, obs=obs_config_for(comps),
+                                commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
+    ctrl = Controller(variant, comps, mppi, env, privileged=True)
+    env.reset()
+    cmd = np.array([0.5, 0.0, 0.0])
+    times: list[float] = []
+    cpu: list[float] = []
+    falls = 0
+    t_start = time.perf_counter()
+    for k in range(cfg.warmup + steps):
+        env.set_commands(cmd)
+        env.obs[:, COMMAND_SLICE] = cmd
+        info = ctrl.act()
+        qpos0, qvel0 = env.qpos[0].copy(), env.qvel[0].copy()
+        out = env.step(info.action[None])
+        ctrl.observe(qpos0, qvel0, info.action)
+        if k >= cfg.warmup:
+            times.append(info.plan_s)
+            cpu.append(info.plan_cpu_s)
+        if out.done[0]:
+            falls += int(out.terminated[0])
+            ctrl.reset()
+    ctrl.close()
+    return {
+        "bench": "planner",
+        "variant": variant,
+        "preset": preset,
+        **hz_stats(times),
+        "cpu_median_hz": hz_stats(cpu)["median_hz"],
+        "steps": len(times),
+        "weights": "trained" if variant == "oracle" else comps.weights,
+        "horizon": mppi.horizon,
+        "samples": mppi.samples,
+        "iterations": mppi.iterations,
+        "policy_trajectories": mppi.policy_trajectories,
+        "falls": falls,
+        "threads": torch.get_num_threads(),
+        "wall_s": time.perf_counter() - t_start,
+        "cpu": platform.processor() or platform.machine(),
+    }
+
+
+@entry_point("loco bench planner")
+def main(argv: list[str]) -> int:
+    """Print one JSON line per (variant, preset)."""
+    cfg = parse(PlannerBenchConfig, argv, "loco bench planner", description=__doc__.split("\n\n")[0])
+    torch.set_num_threads(max(1, cfg.threads))
+    for preset in cfg.presets:
+        for variant in cfg.variants:
+            emit(bench_one(variant, preset, cfg))
+    return 0

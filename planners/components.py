@@ -1,0 +1,217 @@
+"""The small interfaces the planner depends on, and the torch maths shared by every world model.
+
+The planner never imports a colleague's class directly: it talks to
+
+* :class:`DynamicsStep`  ``step(q, qd, u) -> (q_next, qd_next)``  (``learners.models.DynamicsModel``)
+* :class:`Actuator`      ``(pos_err_hist, vel_hist) -> torque``     (the actuator network)
+* :class:`RewardFn`      ``(q, qd, action, command) -> reward``      (the dreamer's r_θ)
+* :class:`ValueFn`       ``(q, qd, command) -> value``               (the dreamer's V_θ)
+* :class:`PolicyFn`      ``(obs) -> action``                         (dreamer π_θ or the PPO expert)
+* :class:`Estimator`     ``(obs) -> (q, qd)`` canonical state        (E_θ)
+
+and :mod:`planners.adapters` wraps the real classes into these. Everything here is batched over a
+leading ``samples`` dimension ``S`` and works in the *canonical* (heading) frame: at the planning
+instant the base is at x = y = 0 with yaw 0, so ``q ∈ R^18`` = base position (3), roll-pitch-yaw
+(3), 12 joints, and ``qd`` = world-frame (= heading-frame) linear velocity, rpy rates, joint
+velocities (DESIGN.md conventions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pipeline import go1_constants as go1
+from pipeline.sim.config import ObsConfig, RewardScales
+
+# ---------------------------------------------------------------------------------- protocols
+
+
+@runtime_checkable
+class DynamicsStep(Protocol):
+    """One control period of learned dynamics in the model's own coordinates."""
+
+    n_q: int
+    n_u: int
+
+    def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """q, qd: Shape (S, n_q); u: Shape (S, n_u) -> (q_next, qd_next), each (S, n_q)."""
+        ...
+
+
+class Actuator(Protocol):
+    """Learned actuator: per joint, the last ``history`` position errors and velocities -> torque."""
+
+    def __call__(self, pos_err: Tensor, vel: Tensor) -> Tensor:
+        """pos_err, vel: Shape (S, history, 12), newest first -> torque Shape (S, 12) (N·m)."""
+        ...
+
+
+class RewardFn(Protocol):
+    """Reward of reaching state (q, qd) with ``action`` under ``command``."""
+
+    def __call__(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
+        """q, qd: (S, 18) canonical; action: (S, 12); command: (S, 3) -> reward (S,)."""
+        ...
+
+
+class ValueFn(Protocol):
+    """Terminal value of a state under a command."""
+
+    def __call__(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
+        """q, qd: (S, 18) canonical; command: (S, 3) -> value (S,)."""
+        ...
+
+
+class PolicyFn(Protocol):
+    """A policy on the environment's observation (dreamer π_θ or the PPO expert)."""
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        """obs: (S, obs_dim) float32 -> action (S, 12)."""
+        ...
+
+
+class Estimator(Protocol):
+    """State estimator E_θ: observation -> canonical (q, qd)."""
+
+    def reset(self) -> None:
+        """Forget any history (new episode)."""
+        ...
+
+    def __call__(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """obs: (obs_dim,) -> (q (18,), qd (18,)) in the canonical frame."""
+        ...
+
+
+# ---------------------------------------------------------------------------------- rotations
+
+
+def rpy_to_matrix(rpy: Tensor) -> Tensor:
+    """Body -> world rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)``. (..., 3) -> (..., 3, 3)."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def body_velocities(q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Body-frame linear velocity, angular velocity and projected gravity from (q, qd).
+
+    Args:
+        q: Shape (S, >=6): base position and rpy first.
+        qd: Shape (S, >=6): world linear velocity and rpy rates first.
+
+    Returns:
+        ``(v_body (S, 3), omega_body (S, 3), gravity_body (S, 3))``.
+    """
+    rpy, rpy_dot = q[:, 3:6], qd[:, 3:6]
+    rot = rpy_to_matrix(rpy)  # (S, 3, 3)
+    v_body = torch.einsum("sji,sj->si", rot, qd[:, :3])
+    r, p = rpy[:, 0], rpy[:, 1]
+    cr, sr, cp, sp = r.cos(), r.sin(), p.cos(), p.sin()
+    dr, dp, dy = rpy_dot.unbind(-1)
+    omega = torch.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], -1)
+    gravity = torch.stack([sp, -cp * sr, -cp * cr], -1)
+    return v_body, omega, gravity
+
+
+def base_from_com(x_pose: Tensor, x_twist: Tensor) -> tuple[Tensor, Tensor]:
+    """Base pose/rates (S, 6) from the CoM state: the trunk CoM offset (2 cm) is removed."""
+    rot = rpy_to_matrix(x_pose[:, 3:6])
+    offset = torch.as_tensor(_TRUNK_COM_OFFSET, dtype=x_pose.dtype)
+    p = x_pose[:, :3] - rot @ offset
+    return torch.cat([p, x_pose[:, 3:6]], 1), x_twist.clone()
+
+
+_TRUNK_COM_OFFSET = np.array([0.0223, 0.002, -0.0005])
+
+
+# ---------------------------------------------------------------------------------- observation
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Builds the environment's observation from a canonical state, batched in torch.
+
+    Layout (``pipeline.sim.env``): joints − nominal (12), joint velocities (12), projected gravity
+    (3), previous action (12), command (3), then the switched-on extras of ``obs``.
+    """
+
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    ctrl_dt: float = 0.02
+
+    @property
+    def dim(self) -> int:
+        return self.obs.dim
+
+    def build(self, q: Tensor, qd: Tensor, prev_action: Tensor, command: Tensor, phase: Tensor) -> Tensor:
+        """q, qd: (S, 18); prev_action: (S, 12); command: (S, 3); phase: (S,) -> obs (S, dim)."""
+        if self.obs.base_ang_vel or self.obs.base_lin_vel:
+            v_body, omega, gravity = body_velocities(q, qd)
+        else:  # the hot path of the policy rollouts: gravity alone
+            r, p = q[:, 3], q[:, 4]
+            gravity = torch.stack([p.sin(), -p.cos() * r.sin(), -p.cos() * r.cos()], -1)
+        nominal = torch.as_tensor(go1.NOMINAL_JOINTS, dtype=q.dtype)
+        parts = [q[:, 6:] - nominal, qd[:, 6:], gravity, prev_action, command]
+        if self.obs.base_ang_vel:
+            parts.append(omega)
+        if self.obs.base_lin_vel:
+            parts.append(v_body)
+        if self.obs.gait_phase:
+            angle = 2 * torch.pi * phase[:, None]
+            parts += [angle.sin(), angle.cos()]
+        return torch.cat(parts, 1)
+
+    def advance_phase(self, phase: Tensor) -> Tensor:
+        """The gait clock one control step later, (S,)."""
+        return torch.remainder(phase + self.ctrl_dt / self.obs.gait_period_s, 1.0)
+
+
+# ---------------------------------------------------------------------------------- reward
+
+
+@dataclass(frozen=True)
+class TrackingReward:
+    """The env's state-dependent reward terms, on predicted canonical states (torch, batched).
+
+    Velocity tracking (linear xy, yaw rate, exponential kernels), vertical and roll/pitch rate
+    penalties, orientation and base height, with :class:`RewardScales` and the ``ctrl_dt``
+    factor of the env; contact-dependent terms (air time) and torques are left out. Used when no
+    learned r_θ is loaded and by the MuJoCo oracle.
+    """
+
+    scales: RewardScales = field(default_factory=RewardScales)
+    ctrl_dt: float = 0.02
+
+    def __call__(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
+        """q, qd: (S, 18); action: (S, 12); command: (S, 3) -> reward (S,)."""
+        s = self.scales
+        v_body, omega, gravity = body_velocities(q, qd)
+        lin_err = ((command[:, :2] - v_body[:, :2]) ** 2).sum(1)
+        ang_err = (command[:, 2] - omega[:, 2]) ** 2
+        r = s.tracking_lin_vel * torch.exp(-lin_err / s.tracking_sigma)
+        r = r + s.tracking_ang_vel * torch.exp(-ang_err / s.tracking_sigma)
+        r = r + s.lin_vel_z * v_body[:, 2] ** 2 + s.ang_vel_xy * (omega[:, :2] ** 2).sum(1)
+        r = r + s.orientation * (gravity[:, :2] ** 2).sum(1)
+        r = r + s.base_height * (q[:, 2] - s.base_height_target) ** 2
+        return r * self.ctrl_dt
+
+
+@dataclass(frozen=True)
+class ZeroValue:
+    """V ≡ 0: the horizon's return alone (used when no learned V_θ is loaded)."""
+
+    def __call__(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
+        return q.new_zeros(q.shape[0])
+
+
+def fallen(q: Tensor, max_tilt: float = 1.0, min_height: float = 0.12) -> Tensor:
+    """The env's fall test on canonical states: tilt > ``max_tilt`` or height < ``min_height``. (S,) bool."""
+    tilt = torch.arccos((q[:, 3].cos() * q[:, 4].cos()).clamp(-1.0, 1.0))
+    return (tilt > max_tilt) | (q[:, 2] < min_height)

@@ -1,0 +1,180 @@
+"""One robot's controller: state estimate -> planning root -> MPPI (or the expert) -> action.
+
+:class:`Controller` owns the actuator history of the real robot (the position errors and joint
+velocities of the last steps, which the learned actuator needs inside rollouts), builds the root
+state each step from the estimator (or, ``privileged``, from the simulator's true state in the
+heading frame) and times the ``plan()`` call.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from learners.canonical import canonicalize as canonical_transitions
+from pipeline import go1_constants as go1
+from pipeline.sim.config import ObsConfig
+from pipeline.sim.env import Go1BatchEnv
+from planners.adapters import (
+    DreamerPolicy,
+    DreamerReward,
+    DreamerValue,
+    EstimatorAdapter,
+    ExpertAdapter,
+    TrotPolicy,
+)
+from planners.components import ObsLayout, PolicyFn
+from planners.loading import DYNAMICS, Components
+from planners.mppi import MPPI, MPPIConfig, PlanResult
+from planners.oracle import MujocoWorld, OracleRoot
+from planners.world import HISTORY, LearnedWorld, Root
+
+
+def obs_config_for(comps: Components) -> ObsConfig:
+    """The env's observation: the expert's if loaded; else the base 42 columns when a dreamer
+    policy exists; else with the gait clock, so the scripted trot can warm-start."""
+    if comps.expert is not None:
+        return comps.expert.obs_config
+    if comps.dreamer is not None:
+        return ObsConfig()
+    return ObsConfig(gait_phase=True)
+
+
+def warm_policy(comps: Components) -> tuple[PolicyFn, str]:
+    """The warm-start policy: dreamer π_θ, else the expert, else the scripted trot."""
+    if comps.dreamer is not None:
+        return DreamerPolicy(comps.dreamer), "dreamer"
+    if comps.expert is not None:
+        return ExpertAdapter(comps.expert), "expert"
+    return TrotPolicy(), "trot"
+
+
+def true_canonical(qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The simulator's state in its own heading frame: (q (18,), qd (18,), origin (x, y, yaw))."""
+    c = canonical_transitions(qpos[None], qvel[None], qpos[None], qvel[None])
+    return c.q[0], c.qd[0], c.origin[0]
+
+
+@dataclass
+class StepInfo:
+    """What one control step of the controller produced.
+
+    Attributes:
+        action: Shape (12,).
+        plan: the planner's result (None for the expert).
+        plan_s: seconds spent in ``plan()`` (or the expert's forward pass), wall clock.
+        plan_cpu_s: the same in this process's CPU time (all threads: what the plan costs without contention).
+        control_s: seconds for the whole step (estimation, root, plan).
+        origin: (x, y, yaw) of the true heading frame the plan is expressed in.
+    """
+
+    action: np.ndarray
+    plan: PlanResult | None
+    plan_s: float
+    control_s: float
+    plan_cpu_s: float
+    origin: np.ndarray
+
+
+class Controller:
+    """Closed-loop controller of env 0 of ``env``.
+
+    Args:
+        variant: dynamics variant, ``"expert"`` or ``"oracle"``.
+        comps: loaded models.
+        mppi: planner config (ignored for the expert).
+        env: the environment (its ``obs`` config must be :func:`obs_config_for`).
+        privileged: plan from the true state instead of the estimator's.
+    """
+
+    def __init__(self, variant: str, comps: Components, mppi: MPPIConfig, env: Go1BatchEnv,
+                 privileged: bool = False) -> None:
+        self.variant, self.comps, self.env = variant, comps, env
+        self.layout = ObsLayout(env.cfg.obs, env.ctrl_dt)
+        self.policy, self.policy_name = warm_policy(comps)
+        self.privileged = privileged or comps.estimator is None or variant == "oracle"
+        self.estimator = None if self.privileged else EstimatorAdapter(comps.estimator)
+        self.world: Any = None
+        self.planner: MPPI | None = None
+        if variant in DYNAMICS:
+            assert comps.dynamics is not None
+            self.world = LearnedWorld(
+                comps.dynamics,  # type: ignore[arg-type]
+                actuator=comps.actuator,  # type: ignore[arg-type]
+                reward=DreamerReward(comps.dreamer) if comps.dreamer is not None else None,
+                value=DreamerValue(comps.dreamer) if comps.dreamer is not None else None,
+                policy=self.policy,
+                input_kind="com_context" if variant == "lnn_com" else "torque",
+                layout=self.layout,
+            )
+        elif variant == "oracle":
+            self.world = MujocoWorld(env.models[0], env.substeps, policy=self.policy, layout=self.layout)
+        elif variant != "expert":
+            raise ValueError(f"unknown variant {variant!r}")
+        if self.world is not None:
+            self.planner = MPPI(self.world, mppi)
+        self.reset()
+
+    def describe(self) -> dict[str, str]:
+        """Which model filled each role (for the evaluation record)."""
+        c = self.comps
+        return {
+            "dynamics": "mujoco" if self.variant == "oracle" else c.origin.get("dynamics", "none"),
+            "actuator": c.origin.get("actuator", "none") if c.actuator is not None else "pd (closed form)",
+            "reward": c.origin.get("dreamer", "") if c.dreamer is not None else "tracking (closed form)",
+            "value": c.origin.get("dreamer", "") if c.dreamer is not None else "zero",
+            "warm_policy": self.policy_name,
+            "state": "privileged" if self.privileged else f"estimator {c.origin.get('estimator', '')}",
+        }
+
+    def reset(self) -> None:
+        """New episode: forget the plan and the actuator history."""
+        self.err_hist: np.ndarray | None = None
+        self.vel_hist: np.ndarray | None = None
+        if self.planner is not None:
+            self.planner.reset()
+
+    def close(self) -> None:
+        if isinstance(self.world, MujocoWorld):
+            self.world.close()
+
+    @torch.no_grad()
+    def act(self, trace: bool = False) -> StepInfo:
+        """Plan for the env's current state; call :meth:`observe` after stepping the env."""
+        env = self.env
+        t0 = time.perf_counter()
+        obs = env.obs[0]
+        q_true, qd_true, origin = true_canonical(env.qpos[0], env.qvel[0])
+        if self.variant == "expert":
+            t1, c1 = time.perf_counter(), time.process_time()
+            action = self.policy(torch.as_tensor(obs, dtype=torch.float32)[None])[0].double().numpy()
+            t2, c2 = time.perf_counter(), time.process_time()
+            return StepInfo(action, None, t2 - t1, t2 - t0, c2 - c1, origin)
+        assert self.planner is not None
+        if self.variant == "oracle":
+            root: Any = OracleRoot.capture(env.models[0], env.datas[0], env.command[0], env.action[0],
+                                           float(env.phase[0]))
+        else:
+            q, qd = (q_true, qd_true) if self.estimator is None else self.estimator(obs)
+            root = Root.from_numpy(q, qd, env.command[0], env.action[0], self.err_hist, self.vel_hist,
+                                   float(env.phase[0]))
+        t1, c1 = time.perf_counter(), time.process_time()
+        plan = self.planner.plan(root, trace=trace)
+        t2, c2 = time.perf_counter(), time.process_time()
+        return StepInfo(plan.action, plan, t2 - t1, t2 - t0, c2 - c1, origin)
+
+    def observe(self, qpos: np.ndarray, qvel: np.ndarray, action: np.ndarray) -> None:
+        """Record the actuator inputs of the step just taken from state (qpos (19,), qvel (18,))."""
+        target = np.clip(go1.NOMINAL_JOINTS + go1.ACTION_SCALE * np.clip(action, -go1.ACTION_CLIP, go1.ACTION_CLIP),
+                         go1.JOINT_LOWER, go1.JOINT_UPPER)
+        err, vel = target - qpos[7:], qvel[6:]
+        if self.err_hist is None or self.vel_hist is None:
+            self.err_hist = np.repeat(err[None], HISTORY - 1, 0)
+            self.vel_hist = np.repeat(vel[None], HISTORY - 1, 0)
+        else:
+            self.err_hist = np.concatenate([err[None], self.err_hist[:-1]], 0)
+            self.vel_hist = np.concatenate([vel[None], self.vel_hist[:-1]], 0)

@@ -1,0 +1,181 @@
+"""The oracle: the same MPPI with MuJoCo itself as the model — the upper bound of any learned one.
+
+Candidates are simulated with ``mujoco.rollout`` from the *true* current physics state (full
+physics state vector), holding each action's joint targets for the env's ``substeps`` physics
+steps. The reward is :class:`planners.components.TrackingReward` (the env's state terms) on the
+simulated states, with the same fall penalty as the learned world; there is no terminal value.
+Predicted paths are returned in the heading frame of the planning instant, like the learned world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout as mj_rollout
+from torch import Tensor
+
+from learners.canonical import heading_origin, to_heading_frame
+from pipeline import go1_constants as go1
+from pipeline.sim.state import mujoco_to_generalized
+from planners.components import ObsLayout, PolicyFn, RewardFn, TrackingReward, fallen
+from planners.mppi import Rollout
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclass
+class OracleRoot:
+    """The true state at the planning instant.
+
+    Attributes:
+        state: Shape (nstate,), MuJoCo full physics state (``mj_getState``, FULLPHYSICS).
+        command: Shape (3,), (vx, vy, wz).
+        prev_action: Shape (12,), last applied action.
+        phase: gait clock in [0, 1).
+    """
+
+    state: np.ndarray
+    command: np.ndarray
+    prev_action: np.ndarray
+    phase: float = 0.0
+
+    @classmethod
+    def capture(
+        cls,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        command: np.ndarray,
+        prev_action: np.ndarray,
+        phase: float = 0.0,
+    ) -> OracleRoot:
+        """Snapshot ``data``'s physics state."""
+        state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
+        mujoco.mj_getState(model, data, state, STATE_SPEC)
+        return cls(state, np.asarray(command, dtype=np.float64), np.asarray(prev_action, dtype=np.float64), phase)
+
+
+class MujocoWorld:
+    """Implements :class:`planners.mppi.World` by simulating candidates in MuJoCo.
+
+    Args:
+        model: the env's model (PD position actuators; ``ctrl`` = joint targets).
+        substeps: physics steps per control step.
+        reward: reward on simulated canonical states; default :class:`TrackingReward`.
+        policy: policy for warm-start rollouts (stepped closed loop in MuJoCo); ``None``: none.
+        layout: observation layout of the policy.
+        nthread: threads of ``mujoco.rollout`` (1 keeps to one core).
+        termination_penalty: reward added once when a candidate falls.
+    """
+
+    action_dim = go1.NUM_JOINTS
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        substeps: int,
+        reward: RewardFn | None = None,
+        policy: PolicyFn | None = None,
+        layout: ObsLayout | None = None,
+        nthread: int = 1,
+        termination_penalty: float = -0.2,
+    ) -> None:
+        self.layout = layout = layout if layout is not None else ObsLayout()
+        self.model = model
+        self.substeps = substeps
+        self.reward: RewardFn = reward if reward is not None else TrackingReward(ctrl_dt=layout.ctrl_dt)
+        self.policy = policy
+        self.nthread = max(1, nthread)
+        self.datas = [mujoco.MjData(model) for _ in range(self.nthread)]
+        self.runner = mj_rollout.Rollout(nthread=self.nthread)
+        self.termination_penalty = termination_penalty
+        self.nq, self.nv = model.nq, model.nv
+
+    def close(self) -> None:
+        """Stop the rollout thread pool."""
+        self.runner.close()
+
+    # ------------------------------------------------------------------ helpers
+
+    def _targets(self, actions: np.ndarray) -> np.ndarray:
+        """Actions (..., 12) -> joint targets (..., 12), as ``Go1BatchEnv.action_to_target``."""
+        a = np.clip(actions, -go1.ACTION_CLIP, go1.ACTION_CLIP)
+        return np.clip(go1.NOMINAL_JOINTS + go1.ACTION_SCALE * a, go1.JOINT_LOWER, go1.JOINT_UPPER)
+
+    def _simulate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """states (S, nstate), actions (S, H, 12) -> states after each control step (S, H, nstate)."""
+        control = np.repeat(self._targets(actions), self.substeps, axis=1)  # (S, H*substeps, 12)
+        out, _ = self.runner.rollout(self.model, self.datas, states, control)
+        return out[:, self.substeps - 1 :: self.substeps]
+
+    def _canonical(self, root: OracleRoot, states: np.ndarray) -> tuple[Tensor, Tensor]:
+        """Full physics states (..., nstate) -> canonical (q, qd) tensors (..., 18) of the root's frame."""
+        qpos0 = root.state[1 : 1 + self.nq]
+        q0, _ = mujoco_to_generalized(qpos0, np.zeros(self.nv))
+        qpos, qvel = states[..., 1 : 1 + self.nq], states[..., 1 + self.nq : 1 + self.nq + self.nv]
+        q, qd = mujoco_to_generalized(qpos, qvel)
+        q, qd, _ = to_heading_frame(q, qd, heading_origin(q0))
+        return torch.as_tensor(q, dtype=torch.float32), torch.as_tensor(qd, dtype=torch.float32)
+
+    def _score(self, root: OracleRoot, actions: np.ndarray, states: np.ndarray) -> Rollout:
+        """Rewards of simulated states (S, H, nstate) after ``actions`` (S, H, 12)."""
+        s, h, _ = actions.shape
+        q, qd = self._canonical(root, states)  # (S, H, 18)
+        q0, _ = self._canonical(root, root.state[None])
+        a = torch.as_tensor(actions, dtype=torch.float32)
+        command = torch.as_tensor(root.command, dtype=torch.float32).expand(s * h, 3)
+        r = self.reward(q.reshape(s * h, 18), qd.reshape(s * h, 18), a.reshape(s * h, 12), command).reshape(s, h)
+        down = fallen(q.reshape(s * h, 18)).reshape(s, h)
+        first = down & (torch.cumsum(down.int(), 1) == 1)
+        alive_before = torch.cumsum(down.int(), 1) - down.int() == 0
+        rewards = torch.where(alive_before & ~down, r, torch.zeros_like(r)) + self.termination_penalty * first
+        xyz = torch.cat([q0[:, :3].expand(s, 3)[:, None], q[:, :, :3]], 1)
+        return Rollout(
+            actions=a,
+            rewards=rewards,
+            terminal_value=torch.zeros(s),
+            base_xyz=xyz,
+            states=torch.cat([q, qd], -1),
+        )
+
+    # ------------------------------------------------------------------ World
+
+    @torch.no_grad()
+    def rollout(self, root: OracleRoot, actions: Tensor) -> Rollout:
+        """Simulate ``actions`` (S, H, 12) from the true state."""
+        acts = actions.double().numpy()
+        states = np.repeat(root.state[None], acts.shape[0], axis=0)
+        return self._score(root, acts, self._simulate(states, acts))
+
+    @torch.no_grad()
+    def policy_rollout(
+        self,
+        root: OracleRoot,
+        num: int,
+        horizon: int,
+        noise_std: float,
+        generator: torch.Generator,
+        bounds: tuple[float, float] = (-go1.ACTION_CLIP, go1.ACTION_CLIP),
+    ) -> Rollout | None:
+        """Closed-loop policy rollouts in MuJoCo (one ``mujoco.rollout`` call per control step)."""
+        if self.policy is None:
+            return None
+        states = np.repeat(root.state[None], num, axis=0)
+        prev = torch.as_tensor(root.prev_action, dtype=torch.float32).expand(num, 12)
+        command = torch.as_tensor(root.command, dtype=torch.float32).expand(num, 3)
+        phase = torch.full((num,), float(root.phase))
+        actions, out = [], []
+        for _ in range(horizon):
+            q, qd = self._canonical(root, states)
+            a = self.policy(self.layout.build(q, qd, prev, command, phase)).to(torch.float32)
+            noise = torch.randn(a.shape, generator=generator) * noise_std
+            noise[0] = 0.0
+            a = (a + noise).clamp(*bounds)
+            states = self._simulate(states, a.double().numpy()[:, None])[:, 0]
+            actions.append(a)
+            out.append(states)
+            prev, phase = a, self.layout.advance_phase(phase)
+        acts = torch.stack(actions, 1).double().numpy()
+        return self._score(root, acts, np.stack(out, 1))

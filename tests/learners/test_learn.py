@@ -1,0 +1,145 @@
+"""``loco learn`` end to end on a tiny generated archive; bad input; --follow; torchrun DDP."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from learners.dataset import columns_from_env, load_columns, save_columns, write_mcap
+from learners.learn import LearnConfig, main, run
+from learners.store import load_checkpoint, versions
+
+torch.set_num_threads(1)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("run")
+    save_columns(d / "run-0000.npz", columns_from_env(num_envs=4, steps=80, episode_s=0.8, seed=1))
+    return d
+
+
+def _args(archive: Path, ck: Path, *extra: str) -> list[str]:
+    return ["--archive", str(archive), "--checkpoints", str(ck), "--steps", "20", "--eval-every", "10",
+            "--hidden", "32", "--batch-size", "64", "--no-progress", *extra]
+
+
+def test_learn_writes_checkpoint_manifest_and_csv(archive: Path, tmp_path: Path, capsys) -> None:
+    ck = tmp_path / "ck"
+    assert main(_args(archive, ck, "--variant", "lnn_fd", "--seed", "3")) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert line["variant"] == "lnn_fd" and line["iteration"] == 20
+    c = load_checkpoint(ck / "lnn_fd")
+    m = c.manifest
+    assert m.version == 0 and m.samples == 20 * 64 and m.config["seed"] == 3
+    assert m.data_hash == load_columns(archive)[1]
+    assert {"val_loss", "val_loss_norm", "val_state_err", "train_loss"} <= set(m.metrics)
+    with open(c.path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [0, 10, 20]
+    assert {"iteration", "train_loss", "val_loss", "val_loss_norm"} <= set(rows[0])
+    assert float(rows[0]["val_loss_norm"]) == 1.0
+    model = c.build()
+    q = torch.zeros(2, 18)
+    assert model.step(q, q, torch.zeros(2, 12))[0].shape == (2, 18)
+
+
+def test_learn_from_an_mcap_run(tmp_path: Path, capsys) -> None:
+    run_dir = write_mcap(tmp_path / "run-7", columns_from_env(num_envs=4, steps=60, episode_s=0.6, seed=2), "run-7")
+    assert main(_args(run_dir, tmp_path / "ck", "--variant", "actuator")) == 0
+    m = load_checkpoint(tmp_path / "ck" / "actuator").manifest
+    assert m.data_hash == load_columns(run_dir)[1] and m.config["archive"] == str(run_dir)
+    assert m.metrics["val_loss_norm"] < 1.0
+
+
+def test_rollout_loss_training(archive: Path, tmp_path: Path, capsys) -> None:
+    assert main(_args(archive, tmp_path, "--variant", "bnn", "--rollout-horizon", "4")) == 0
+    m = load_checkpoint(tmp_path / "bnn").manifest
+    assert m.config["rollout_horizon"] == 4 and m.samples == 20 * 64  # 16 windows of 4 per step
+    assert main(_args(archive, tmp_path, "--variant", "lnn_com", "--rollout-horizon", "4")) == 2
+    assert "full-state forward model" in capsys.readouterr().err
+    # fine-tune from the checkpoint just written; a checkpoint of another variant is refused
+    assert main(_args(archive, tmp_path, "--variant", "bnn", "--init-from", str(tmp_path / "bnn"))) == 0
+    m1 = load_checkpoint(tmp_path / "bnn").manifest
+    assert m1.version == 1 and m1.config["init_from"] == str(tmp_path / "bnn")
+    assert main(_args(archive, tmp_path, "--variant", "lnn_fd", "--init-from", str(tmp_path / "bnn"))) == 2
+    assert "is a bnn checkpoint" in capsys.readouterr().err
+
+
+def test_learn_all_variants(archive: Path, tmp_path: Path) -> None:
+    paths = run(LearnConfig(archive=archive, all=True, checkpoints=tmp_path, steps=2, eval_every=1, hidden=16,
+                            batch_size=32, progress=False))
+    assert sorted(p.parent.name for p in paths) == sorted(
+        ["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "estimator", "actuator", "dreamer"])
+    for p in paths:
+        load_checkpoint(p).build()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--variant", "nope"], "unknown variant 'nope'"),
+        (["--variant", "bnn", "--all"], "exactly one of"),
+        ([], "exactly one of"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(archive: Path, tmp_path: Path, capsys, argv: list[str], message: str) -> None:
+    assert main(_args(archive, tmp_path, *argv)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("loco learn: error:") and message in err and "\n" not in err
+
+
+def test_missing_archive_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(_args(tmp_path / "missing", tmp_path, "--variant", "bnn")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"loco learn: error: no archive at {tmp_path / 'missing'}"
+
+
+def test_follow_picks_up_new_segments_and_publishes(archive: Path, tmp_path: Path) -> None:
+    run_dir = tmp_path / "live"
+    run_dir.mkdir()
+    shutil.copy(archive / "run-0000.npz", run_dir / "run-0000.npz")
+    cfg = LearnConfig(archive=run_dir, variant="bnn", checkpoints=tmp_path / "ck", follow=True, eval_every=5,
+                      hidden=16, batch_size=32, publish_every_s=0.5, poll_s=0.2, follow_max_s=6.0, progress=False)
+    out: list[Path] = []
+    th = threading.Thread(target=lambda: out.extend(run(cfg)))
+    th.start()
+    deadline = time.monotonic() + 5.0
+    while not versions(tmp_path / "ck", "bnn") and time.monotonic() < deadline:  # first version published
+        time.sleep(0.05)
+    save_columns(run_dir / "run-0001.npz", columns_from_env(num_envs=4, steps=40, episode_s=0.8, seed=2,
+                                                             collector_id="sim1"))
+    th.join(timeout=30)
+    assert not th.is_alive()
+    assert len(out) >= 2 and len(versions(tmp_path / "ck", "bnn")) == len(out)
+    first, last = load_checkpoint(out[0]).manifest, load_checkpoint(out[-1]).manifest
+    assert last.config["n_train"] > first.config["n_train"]
+    assert last.data_hash != first.data_hash
+
+
+@pytest.mark.slow
+def test_torchrun_ddp_two_ranks(archive: Path, tmp_path: Path) -> None:
+    torchrun = Path(sys.executable).parent / "torchrun"
+    loco = Path(sys.executable).parent / "loco"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MASTER_ADDR="127.0.0.1")
+    from pipeline.bus import free_port
+
+    cmd = [str(torchrun), "--nproc-per-node", "2", "--master-addr", "127.0.0.1", "--master-port", str(free_port()),
+           str(loco), "learn", *_args(archive, tmp_path / "ck", "--variant", "bnn")]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert versions(tmp_path / "ck", "bnn") == [0], "only rank 0 writes"
+    m = load_checkpoint(tmp_path / "ck" / "bnn").manifest
+    assert m.config["world_size"] == 2 and m.samples == 20 * 64 * 2

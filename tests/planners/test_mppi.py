@@ -1,0 +1,142 @@
+"""MPPI on toy worlds with known optima, bounds, and the warm-start shift (hand-checked)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from torch import Tensor
+
+from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, shift_plan
+
+
+class QuadraticWorld:
+    """Reward −‖a_k − a*_k‖² per step: the optimum is the action sequence ``a*`` itself."""
+
+    def __init__(self, target: Tensor, policy_actions: Tensor | None = None) -> None:
+        self.target = target  # (H, A)
+        self.action_dim = target.shape[1]
+        self.policy_actions = policy_actions
+
+    def rollout(self, root: Any, actions: Tensor) -> Rollout:
+        rewards = -((actions - self.target) ** 2).sum(-1)
+        return Rollout(actions=actions, rewards=rewards, terminal_value=torch.zeros(actions.shape[0]))
+
+    def policy_rollout(self, root: Any, num: int, horizon: int, noise_std: float, generator: torch.Generator,
+                       bounds: tuple[float, float]) -> Rollout | None:
+        if self.policy_actions is None:
+            return None
+        actions = self.policy_actions[None].expand(num, -1, -1).clamp(*bounds)
+        return self.rollout(root, actions)
+
+
+class PointMass:
+    """1-D point mass, x'' = a, dt 0.1; reward −(x − 1)² − 0.01 a²; state is the root (x, v)."""
+
+    action_dim = 1
+    dt = 0.1
+
+    def rollout(self, root: tuple[float, float], actions: Tensor) -> Rollout:
+        s = actions.shape[0]
+        x, v = torch.full((s,), root[0]), torch.full((s,), root[1])
+        rewards = []
+        for k in range(actions.shape[1]):
+            a = actions[:, k, 0]
+            v = v + a * self.dt
+            x = x + v * self.dt
+            rewards.append(-((x - 1.0) ** 2) - 0.01 * a**2)
+        return Rollout(actions=actions, rewards=torch.stack(rewards, 1), terminal_value=-10 * v**2)
+
+    def policy_rollout(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+
+CFG = MPPIConfig(horizon=5, samples=256, iterations=8, elites=32, policy_trajectories=0, temperature=5.0,
+                 init_std=1.0, smoothing=0.9, action_low=-3.0, action_high=3.0)
+
+
+def test_finds_the_optimum_of_a_quadratic_reward() -> None:
+    target = torch.tensor([[0.5, -1.0], [1.0, 0.0], [-0.5, 0.25], [0.0, 1.5], [2.0, -2.0]])
+    result = MPPI(QuadraticWorld(target), CFG).plan(None)
+    assert torch.allclose(result.mean, target, atol=0.1)
+    np.testing.assert_allclose(result.action, target[0].numpy(), atol=0.1)
+    assert result.best_return > -0.05
+
+
+def test_point_mass_reaches_its_target_in_closed_loop() -> None:
+    world = PointMass()
+    planner = MPPI(world, dataclasses.replace(CFG, horizon=10))
+    x, v = 0.0, 0.0
+    for _ in range(60):
+        a = float(planner.plan((x, v)).action[0])
+        v += a * world.dt
+        x += v * world.dt
+    assert abs(x - 1.0) < 0.05 and abs(v) < 0.1
+
+
+def test_actions_stay_within_bounds() -> None:
+    target = torch.full((4, 3), 10.0)  # optimum far outside the bounds
+    cfg = dataclasses.replace(CFG, horizon=4, action_low=-0.5, action_high=0.75, policy_trajectories=4)
+    seen: list[Tensor] = []
+    world = QuadraticWorld(target, policy_actions=torch.full((4, 3), 5.0))
+    inner = world.rollout
+
+    def spy(root: Any, actions: Tensor) -> Rollout:
+        seen.append(actions.clone())
+        return inner(root, actions)
+
+    world.rollout = spy  # type: ignore[method-assign]
+    result = MPPI(world, cfg).plan(None)
+    every = torch.cat([s.reshape(-1) for s in seen])
+    assert every.min() >= -0.5 and every.max() <= 0.75
+    assert (result.mean <= 0.75).all() and (result.mean >= -0.5).all()
+    np.testing.assert_allclose(result.action, 0.75, atol=0.01)  # pressed against the upper bound
+
+
+def test_shift_plan_by_hand() -> None:
+    mean = torch.tensor([[1.0, 10.0], [2.0, 20.0], [3.0, 30.0]])
+    assert shift_plan(mean).tolist() == [[2.0, 20.0], [3.0, 30.0], [3.0, 30.0]]
+
+
+def test_warm_start_uses_the_shifted_previous_plan() -> None:
+    target = torch.tensor([[1.0], [2.0], [3.0]])
+    planner = MPPI(QuadraticWorld(target), dataclasses.replace(CFG, horizon=3))
+    assert torch.equal(planner.warm_mean, torch.zeros(3, 1))  # nothing to shift yet
+    first = planner.plan(None)
+    assert torch.allclose(planner.warm_mean, shift_plan(first.mean))
+    # the shifted plan is the first candidate of the next call: with one iteration, one sample and
+    # smoothing 1 the next plan is exactly that warm start
+    planner.cfg = dataclasses.replace(planner.cfg, samples=1, elites=1, iterations=1, smoothing=1.0)
+    warm = planner.warm_mean.clone()
+    assert torch.allclose(planner.plan(None).mean, warm)
+    planner.reset()
+    assert torch.equal(planner.warm_mean, torch.zeros(3, 1))
+
+
+def test_policy_trajectories_join_the_elites() -> None:
+    target = torch.tensor([[1.0, -1.0]] * 4)
+    cfg = dataclasses.replace(
+        CFG, horizon=4, samples=8, iterations=1, elites=1, policy_trajectories=2, init_std=0.01, smoothing=1.0
+    )
+    # random samples sit around 0; the policy proposes the optimum, so it must win
+    result = MPPI(QuadraticWorld(target, policy_actions=target.clone()), cfg).plan(None)
+    assert torch.allclose(result.mean, target, atol=1e-5)
+
+
+def test_discounted_returns_by_hand() -> None:
+    r = torch.tensor([[1.0, 1.0, 1.0]])
+    got = discounted_returns(r, torch.tensor([10.0]), 0.5)
+    assert float(got) == pytest.approx(1 + 0.5 + 0.25 + 0.125 * 10)
+
+
+def test_presets_and_validation() -> None:
+    d = MPPIConfig.preset("default")
+    assert (d.horizon, d.samples, d.iterations, d.elites, d.policy_trajectories, d.gamma) == (8, 500, 6, 100, 20, 0.99)
+    assert MPPIConfig.preset("realtime").horizon <= 4
+    with pytest.raises(ValueError):
+        MPPIConfig.preset("nope")
+    with pytest.raises(ValueError):
+        MPPIConfig(samples=10, elites=20)
