@@ -1,0 +1,187 @@
+"""Several hosts: router, recorder and two collectors in three network namespaces joined by veth
+links. All data arrives; a 3 s cut of the collectors' link is healed with zero loss; a cut longer than
+a tiny cache window leaves gaps that the manifest reports exactly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.pipeline.test_recorder_harness import Procs, mcap_seqs, procs_in, read_manifest, wait_for
+from tests.reliability.netns import Hosts, netns_unavailable, start_in, write_lease_config
+
+WHY = netns_unavailable()
+pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces unavailable: {WHY}")
+PORT = 7447
+LEASE_MS = 1000
+MODE = "client"  # peers behind a router on unroutable subnets got no data at all (see RELIABILITY.md)
+_counter = [0]
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    yield from procs_in(tmp_path)
+
+
+@pytest.fixture
+def hosts(procs: Procs) -> Iterator[Hosts]:  # after procs: processes die before their namespaces
+    _counter[0] += 1
+    h = Hosts(prefix=f"lr{os.getpid() % 10000}{_counter[0]}", subnet=(os.getpid() % 50) * 4 + _counter[0] * 2 % 4)
+    try:
+        h.build()
+        yield h
+    finally:
+        procs.kill_all()
+        h.close()
+
+
+def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, seconds: float,
+           history: int = 1024, stop: tuple[str, ...] = ("--until-collectors-stop", "2"), mode: str | None = None,
+           ) -> tuple:
+    cfg = str(write_lease_config(tmp / "lease.json5", LEASE_MS))
+    zc = ("--zenoh-config", cfg)
+    r_col, r_rec = hosts.router_ip(hosts.collectors), hosts.router_ip(hosts.recorder)
+    router = start_in(procs, hosts.router, "router", "router", *zc, "--listen", f"tcp/{r_col}:{PORT}",
+                      f"tcp/{r_rec}:{PORT}")
+    wait_for(lambda: router.json_lines() or router.popen.poll() is not None, 30, "the router")
+    assert router.popen.poll() is None, router.stderr
+    out = tmp / "runs"
+    recorder = start_in(procs, hosts.recorder, "recorder", "record", "--run-id", run, "--out", str(out),
+                        "--no-attach-mjcf", *stop, "--history", str(history), *zc, "--mode", mode or MODE,
+                        "--connect", f"tcp/{r_rec}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.recorder)}:0")
+    wait_for(recorder.json_lines, 30, "the recorder to subscribe")
+    collectors = [
+        start_in(procs, hosts.collectors, f"c{i}", "collect", "--run-id", run, "--collector-id", f"c{i}",
+                 "--envs", "2", "--batch", "10", "--policy", "scripted", "--linger-s", "4", "--seed", str(i),
+                 "--seconds", str(seconds), "--cache-depth", str(cache), *zc, "--mode", mode or MODE,
+                 "--connect", f"tcp/{r_col}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.collectors)}:0")
+        for i in range(2)
+    ]
+    return recorder, collectors, out / run
+
+
+def _received(run_dir: Path, n: int) -> bool:
+    manifest = read_manifest(run_dir)
+    return manifest is not None and all(
+        manifest.collectors.get(f"c{i}") is not None and manifest.collectors[f"c{i}"].received >= n for i in range(2))
+
+
+def _check_zero_loss(collectors, run_dir: Path) -> dict:
+    seqs = mcap_seqs(run_dir)
+    manifest = read_manifest(run_dir)
+    assert manifest is not None and manifest.finished
+    figures = {}
+    for proc in collectors:
+        done = proc.last_json()
+        assert sorted(seqs[proc.name]) == list(range(done["batches"])), f"{proc.name}: loss or duplicates"
+        account = manifest.collectors[proc.name]
+        assert account.missing == 0 and account.gaps == ()
+        assert account.transitions == done["transitions"]
+        figures[proc.name] = {"batches": done["batches"], "recovered": account.recovered}
+    return figures
+
+
+@pytest.mark.timeout(120)
+def test_three_hosts_all_data_arrives(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns1", cache=256, seconds=6)
+    for proc in collectors:
+        assert proc.wait(60) == 0, proc.stderr
+    assert recorder.wait(40) == 0, recorder.stderr
+    assert recorder.last_json()["missing"] == 0
+    figures = _check_zero_loss(collectors, run_dir)
+    print("netns all-data", figures)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bus limitation (zenoh 1.10.2, pipeline/bus.py default mode peer): peers on hosts that reach each other only "
+    "through the router get no data at all; the router does not forward between peers (clients work)"))
+@pytest.mark.timeout(90)
+def test_peers_on_separate_hosts_get_data_through_the_router(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    _, _, run_dir = _start(procs, hosts, tmp_path, "nsp", cache=256, seconds=20, mode="peer")
+    wait_for(lambda: _received(run_dir, 1), 25, "any batch through the router in peer mode")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "recorder bug: a collector whose liveliness token vanishes during a partition is marked lost and counted "
+    "towards --until-collectors-stop at once (pipeline/recorder.py), so the recorder exits ~lease after the "
+    "cut while both collectors are still running and reconnecting; everything they publish afterwards is lost"))
+@pytest.mark.timeout(150)
+def test_three_second_link_cut_until_collectors_stop(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2", cache=4096, seconds=14)
+    wait_for(lambda: _received(run_dir, 10), 40, "batches from both collectors")
+    hosts.link(up=False)
+    time.sleep(3.0)
+    hosts.link(up=True)
+    try:
+        recorder.popen.wait(10)
+        pytest.fail(f"the recorder exited during the partition: {recorder.last_json()}")
+    except subprocess.TimeoutExpired:
+        pass  # still recording: go on and count
+    for proc in collectors:
+        assert proc.wait(90) == 0, proc.stderr
+    assert recorder.wait(60) == 0, recorder.stderr
+    _check_zero_loss(collectors, run_dir)
+
+
+@pytest.mark.slow  # ~70 s: the collectors' BLOCK puts stall on the dead link (see RELIABILITY.md)
+@pytest.mark.timeout(200)
+def test_three_second_link_cut_is_healed_with_zero_loss(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    """The recorder runs for a fixed time (not --until-collectors-stop, see the xfail above)."""
+    t0 = time.monotonic()
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2b", cache=4096, seconds=8,
+                                           stop=("--seconds", "100"))
+    wait_for(lambda: _received(run_dir, 10), 40, "batches from both collectors")
+    hosts.link(up=False)
+    time.sleep(3.0)  # 3 x the lease: the sessions are closed and must reconnect
+    hosts.link(up=True)
+    for proc in collectors:
+        assert proc.wait(120) == 0, proc.stderr
+    ended = time.monotonic() - t0
+
+    def all_there() -> bool:
+        m = read_manifest(run_dir)
+        return m is not None and all(
+            m.collectors[p.name].received + m.collectors[p.name].recovered == p.last_json()["batches"]
+            for p in collectors)
+
+    wait_for(all_there, 30, "the recorder to fill the gaps")
+    recorder.send(signal.SIGTERM)
+    assert recorder.wait(30) == 0, recorder.stderr
+    figures = _check_zero_loss(collectors, run_dir)
+    print("netns 3s cut", figures, "collectors ended after", round(ended, 1), "s")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_outage_longer_than_the_cache_is_reported_exactly(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns3", cache=4, seconds=8, history=4,
+                                           stop=("--seconds", "100", "--stop-grace-s", "2"))
+    wait_for(lambda: _received(run_dir, 10), 40, "batches from both collectors")
+    hosts.link(up=False)
+    time.sleep(4.0)
+    hosts.link(up=True)
+    for proc in collectors:
+        assert proc.wait(120) == 0, proc.stderr
+    time.sleep(4.0)  # replay attempts for the gaps (they cannot succeed: the cache is 4 batches)
+    recorder.send(signal.SIGTERM)
+    assert recorder.wait(30) == 0, recorder.stderr
+    seqs = mcap_seqs(run_dir)
+    manifest = read_manifest(run_dir)
+    assert manifest is not None
+    total_missing = 0
+    for proc in collectors:
+        done = proc.last_json()
+        account = manifest.collectors[proc.name]
+        absent = sorted(set(range(done["batches"])) - set(seqs[proc.name]))
+        reported = [q for a, b in account.gaps for q in range(a, b + 1)]
+        assert account.last_seq == done["last_seq"]
+        assert reported == absent and account.missing == len(absent), (proc.name, account.gaps, absent[:20])
+        total_missing += len(absent)
+    assert total_missing > 0, "the outage was shorter than the cache window: nothing to report"
+    print("netns long cut missing", total_missing)
