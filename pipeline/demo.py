@@ -157,7 +157,7 @@ def run_demo(cfg: DemoConfig) -> dict:
                   "--policy", policy, "--noise", str(cfg.noise), "--transitions", str(scale.transitions),
                   "--no-progress"]
         if policy == "expert":
-            launch += ["--checkpoint", str(SHIPPED_EXPERT)]
+            launch += ["--checkpoint", str(SHIPPED_EXPERT / "latest")]
         steps.run("launch", launch)
     steps.run("info", ["info", str(run_dir), "--json"], check=False)
     for seed in scale.seeds:

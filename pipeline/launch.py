@@ -258,11 +258,14 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
                 recorder.proc.wait(min(cfg.stop_timeout_s, 5.0) if interrupted[0] else cfg.stop_timeout_s)
         code = stop_child(recorder, cfg.stop_timeout_s)
         stop_child(router, cfg.stop_timeout_s)
+    failed = False
     for child in collectors:
-        if child.proc.returncode not in (0, None):
+        if child.proc.returncode not in (0, None, -signal.SIGINT, 130) and not interrupted[0]:
+            failed = True
             print(f"loco launch: {child.name} exited with {child.proc.returncode}; see {child.err_path}",
                   file=sys.stderr)
-    return code, recorder.last_json()
+    # a collector that failed on its own (bad checkpoint, crash) makes the launch fail too
+    return (code or (3 if failed else 0)), recorder.last_json()
 
 
 @entry_point("loco launch")
