@@ -33,14 +33,32 @@ from planners.mppi import MPPI, MPPIConfig, PlanResult
 from planners.oracle import MujocoWorld, OracleRoot
 from planners.world import HISTORY, LearnedWorld, Root
 
+_EXTRAS_BY_PREFERENCE: tuple[dict[str, bool], ...] = (
+    {}, {"base_ang_vel": True}, {"gait_phase": True}, {"base_ang_vel": True, "gait_phase": True},
+    {"base_lin_vel": True}, {"base_ang_vel": True, "base_lin_vel": True}, {"base_lin_vel": True, "gait_phase": True},
+    {"base_ang_vel": True, "base_lin_vel": True, "gait_phase": True},
+)
+
+
+def obs_config_of_width(n_obs: int) -> ObsConfig:
+    """The observation config whose width is ``n_obs`` (IMU extras preferred over privileged ones)."""
+    for extras in _EXTRAS_BY_PREFERENCE:
+        cfg = ObsConfig(**extras)
+        if cfg.dim == n_obs:
+            return cfg
+    raise ValueError(f"no observation config is {n_obs} columns wide")
+
 
 def obs_config_for(comps: Components) -> ObsConfig:
-    """The env's observation: the expert's if loaded; else the base 42 columns when a dreamer
-    policy exists; else with the gait clock, so the scripted trot can warm-start."""
+    """The env's observation: the expert's if loaded; else the one the learned heads were trained on
+    (the widest of the dreamer's and the estimator's inputs, which the archive's collectors produced);
+    else with the gait clock, so the scripted trot can warm-start."""
     if comps.expert is not None:
         return comps.expert.obs_config
-    if comps.dreamer is not None:
-        return ObsConfig()
+    widths = [int(m.cfg.n_obs) for m in (comps.dreamer, comps.estimator)
+              if m is not None and hasattr(getattr(m, "cfg", None), "n_obs")]
+    if widths:
+        return obs_config_of_width(max(widths))
     return ObsConfig(gait_phase=True)
 
 
