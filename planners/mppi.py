@@ -89,7 +89,7 @@ PRESETS: dict[str, MPPIConfig] = {
     # ≥ 50 Hz median over lnn_fd on 2 shared CPU cores (measured by `loco bench planner`):
     # short horizon, few samples, one iteration, heavy warm start from the policy.
     "realtime": MPPIConfig(
-        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, init_std=0.5, temperature=0.5
+        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, init_std=0.1, temperature=0.5
     ),
     # MuJoCo as the model: physics is the cost, so fewer samples than `default`.
     "oracle": MPPIConfig(horizon=8, samples=64, iterations=2, elites=16, policy_trajectories=8),
