@@ -2,11 +2,14 @@
 
 * Transition batches go to ``loco/<run>/tx/<collector>`` through a ``zenoh.ext`` advanced publisher:
   reliable, ``CongestionControl.BLOCK``, a cache of the last ``cache_depth`` batches (a late or
-  restarted recorder fetches them as history), sample-miss detection with a periodic heartbeat (the
-  recorder notices and re-requests missed batches), and publisher detection (a recorder discovers
-  the publisher and queries its cache as soon as it appears).
+  restarted recorder fetches them as history), sample-miss detection (Zenoh sequence numbers: the
+  recorder notices gaps and re-requests them from the cache, and queries it periodically for a lost
+  tail; no heartbeat by default, see :attr:`PublishConfig.tx_heartbeat_s`), and publisher detection
+  (a recorder discovers the publisher and queries its cache as soon as it appears). Cache replies use
+  ``CongestionControl.DROP``: they are sent from Zenoh's receive task, which must never block.
 * Events (start, episode_end, heartbeat, stop, error) go to ``loco/<run>/ev/<collector>`` through
-  another advanced publisher with its own cache, so a late recorder also gets the stop event.
+  another advanced publisher with its own cache and a miss heartbeat, so a late recorder also gets
+  the stop event.
 * A liveliness token ``loco/<run>/alive/<collector>`` lives as long as the session.
 * A queryable ``loco/<run>/replay/<collector>?first=A;last=B`` re-sends the batches with ``A <= seq <= B``
   still in a ring of the last ``cache_depth`` batches: the recorder's fallback for gaps that Zenoh's
@@ -20,7 +23,6 @@ between them is bounded, so a slow network blocks the sim instead of growing mem
 from __future__ import annotations
 
 import collections
-import os
 import contextlib
 import queue
 import sys
@@ -52,8 +54,12 @@ class PublishConfig:
     """Events kept in the event publisher's cache."""
     queue_size: int = 8
     """Batches waiting between the sim thread and the publish thread before the sim blocks."""
-    miss_heartbeat_s: float = 0.5
-    """Period of Zenoh's sample-miss heartbeat (lets a recorder detect a lost last batch)."""
+    event_heartbeat_s: float = 0.5
+    """Period of Zenoh's sample-miss heartbeat on the event publisher (a recorder notices a lost stop)."""
+    tx_heartbeat_s: float | None = None
+    """Heartbeat on the batch publisher; off by default: with multi-MB (fragmented) BLOCK batches it
+    stalled whole links until their lease expired (measured: 1 in ~3 bench runs, 0 in 15 without).
+    Batches still carry Zenoh sequence numbers; the recorder recovers with periodic queries."""
 
 
 @dataclass
@@ -124,7 +130,7 @@ class CollectorBus:
             congestion_control=block,
             reliability=zenoh.Reliability.RELIABLE,
             cache=ext.CacheConfig(cfg.cache_depth, replies_config=replies),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None) if os.environ.get("LOCO_NOHB") else ext.MissDetectionConfig(heartbeat=cfg.miss_heartbeat_s, sporadic_heartbeat=None),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=cfg.tx_heartbeat_s, sporadic_heartbeat=None),
             publisher_detection=True,
         )
         self._ev = ext.declare_advanced_publisher(
@@ -136,7 +142,7 @@ class CollectorBus:
             cache=ext.CacheConfig(
                 cfg.event_cache_depth, replies_config=replies
             ),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=cfg.miss_heartbeat_s, sporadic_heartbeat=None),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=cfg.event_heartbeat_s, sporadic_heartbeat=None),
             publisher_detection=True,
         )
         self._token = session.liveliness().declare_token(alive_key(run_id, collector_id))

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import faulthandler
 import json
-import signal
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -104,19 +104,37 @@ def _publisher(spec: dict[str, Any]) -> int:
 # ----------------------------------------------------------------------------------- the bench
 
 
-def _python(args: list[str], **kw: Any) -> subprocess.Popen[str]:
+@dataclass
+class _Child:
+    """A bench child process; stdout and stderr go to files (a pipe nobody reads could fill up)."""
+
+    proc: subprocess.Popen[str]
+    out: Path
+
+    def lines(self) -> list[str]:
+        return self.out.read_text(errors="replace").splitlines()
+
+    def wait_line(self, text: str, deadline: float, what: str) -> None:
+        while not any(text in line for line in self.lines()):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise UserError(f"bench pipeline: {what} did not start (exit {self.proc.poll()}); see {self.out}")
+            time.sleep(0.05)
+
+    def last_json(self) -> dict[str, Any]:
+        for line in reversed(self.lines()):
+            if line.startswith("{"):
+                return json.loads(line)
+        raise UserError(f"bench pipeline: no result from {self.out}")
+
+
+def _python(args: list[str], log: Path, stdin: int | None = None) -> _Child:
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return subprocess.Popen([sys.executable, *args], env=env, text=True, **kw)
-
-
-def _readline(proc: subprocess.Popen[str], deadline: float, what: str) -> str:
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    if not line or time.monotonic() > deadline:
-        raise UserError(f"bench pipeline: {what} did not start (exit {proc.poll()})")
-    return line
+    out = log.with_suffix(".out")
+    with open(out, "w") as fo, open(log.with_suffix(".err"), "w") as fe:
+        proc = subprocess.Popen([sys.executable, *args], env=env, text=True, stdin=stdin, stdout=fo, stderr=fe)
+    return _Child(proc, out)
 
 
 def run_bench(cfg: PipelineBenchConfig, out_dir: Path) -> dict[str, Any]:
@@ -127,44 +145,41 @@ def run_bench(cfg: PipelineBenchConfig, out_dir: Path) -> dict[str, Any]:
 
     deadline = time.monotonic() + cfg.timeout_s
     endpoint = tcp_endpoint(free_port())
+    logs = out_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
     recorder = _python(
         ["-m", "pipeline.cli", "record", "--run-id", RUN_ID, "--out", str(out_dir), "--listen", endpoint,
          "--connect", "--compression", cfg.compression, "--chunk-mb", str(cfg.chunk_mb), "--history",
          str(cfg.cache_depth), "--until-collectors-stop", str(cfg.publishers), "--no-attach-mjcf",
          "--queue-size", "16"],
-        stdout=subprocess.PIPE,
+        logs / "recorder",
     )
-    publishers: list[subprocess.Popen[str]] = []
-    logs = out_dir / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
+    publishers: list[_Child] = []
     try:
-        _readline(recorder, deadline, "the recorder")
+        recorder.wait_line('"recorder": "up"', deadline, "the recorder")
         for i in range(cfg.publishers):
             spec = {"collector_id": f"p{i}", "envs": cfg.envs, "steps": cfg.steps, "seed": i,
                     "batches": cfg.batches, "endpoint": endpoint, "cache_depth": cfg.cache_depth}
             publishers.append(_python(["-m", "pipeline.bench_pipeline", "_publish", json.dumps(spec)],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=open(logs / f"p{i}.err", "w")))  # noqa: SIM115
-        for proc in publishers:
-            _readline(proc, deadline, "a publisher")
+                                      logs / f"p{i}", stdin=subprocess.PIPE))
+        for child in publishers:
+            child.wait_line("ready", deadline, "a publisher")
         time.sleep(0.5)  # let Zenoh finish declaring routes
-        for proc in publishers:
-            assert proc.stdin is not None
-            proc.stdin.write("go\n")
-            proc.stdin.flush()
-        pub_results = []
-        for proc in publishers:
-            out, _ = proc.communicate(timeout=max(1.0, deadline - time.monotonic()))
-            (logs / f"p{len(pub_results)}.out").write_text(out)
-            pub_results.append(json.loads(out.strip().splitlines()[-1]))
-        out, _ = recorder.communicate(timeout=max(1.0, deadline - time.monotonic()))
-        (logs / "recorder.out").write_text(out)
-        summary = json.loads(out.strip().splitlines()[-1])
+        for child in publishers:
+            assert child.proc.stdin is not None
+            child.proc.stdin.write("go\n")
+            child.proc.stdin.close()
+        for child in [*publishers, recorder]:
+            child.proc.wait(max(1.0, deadline - time.monotonic()))
+        pub_results = [child.last_json() for child in publishers]
+        summary = recorder.last_json()
+    except subprocess.TimeoutExpired:
+        raise UserError(f"bench pipeline: timed out after {cfg.timeout_s} s; logs in {logs}") from None
     finally:
-        for proc in [*publishers, recorder]:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        for child in [*publishers, recorder]:
+            if child.proc.poll() is None:
+                child.proc.kill()
+                child.proc.wait()
     rows_per_batch = cfg.envs * cfg.steps
     published = sum(r["batches"] for r in pub_results)
     recorded = summary["batches"]

@@ -14,8 +14,9 @@ the command line override it; a flag left unset keeps the file's value, and wher
 anything the loopback default applies (never Zenoh's own default, which binds every interface).
 Other defaults applied unless the file sets them: multicast scouting off, timestamping on (advanced
 publisher caches), peers keep retrying their connect endpoints, a blocked ``BLOCK`` publisher waits
-up to 60 s (Zenoh: 5 s) before its link is closed, so back-pressure slows collectors down instead of
-cutting them off, and Zenoh's shared-memory transport is off: with it, publishers of multi-MB
+up to 10 s (Zenoh: 5 s) before its link is closed, so a recorder's short stall (disk, load) slows
+collectors down instead of cutting them off (longer is not better: after a network cut, puts stay
+blocked that long on the dead link), and Zenoh's shared-memory transport is off: with it, publishers of multi-MB
 batches stalled until their link was closed whenever the recorder fell behind (reproduced with two
 advanced publishers and a slow subscriber; without it, none of 3 runs stalled and loopback TCP still
 carries ~0.5 GB/s).
@@ -48,7 +49,7 @@ ROUTER_PORT = 7447
 LOCAL_ROUTER = f"tcp/{LOOPBACK}:{ROUTER_PORT}"
 """Where ``loco router`` listens by default and where peers connect by default."""
 EPHEMERAL_LISTEN = f"tcp/{LOOPBACK}:0"
-BLOCK_WAIT_BEFORE_CLOSE_US = 60_000_000
+BLOCK_WAIT_BEFORE_CLOSE_US = 10_000_000
 """How long a ``CongestionControl.BLOCK`` put may wait for queue space before Zenoh closes the link."""
 
 # Same character set as schemas.ID_PATTERN: safe in key expressions and file names.
@@ -146,7 +147,7 @@ def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh
     block_key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if not (from_file and _file_sets(conf, block_key)):
         # Zenoh closes a link whose BLOCK publisher waited 5 s for queue space; a recorder busy with a
-        # disk stall or a loaded machine must slow collectors down, not cut them off
+        # disk stall or a loaded machine should slow collectors down, not cut them off
         conf.insert_json5(block_key, str(BLOCK_WAIT_BEFORE_CLOSE_US))
     if not (from_file and _file_sets(conf, "transport/shared_memory/enabled")):
         # measured here: with Zenoh's automatic shared-memory transport, BLOCK publishers of large

@@ -4,31 +4,42 @@ Subscriptions (all ``zenoh.ext`` where it matters):
 
 * ``loco/<run>/tx/*``: an advanced subscriber with history (a late or restarted recorder fetches up
   to ``--history`` batches from every collector's cache as soon as it detects the publisher) and
-  heartbeat-based recovery (a missed batch is re-requested from the cache); a sample-miss listener
-  reports what Zenoh could not recover.
-* ``loco/<run>/ev/*``: the same for events (start, episode_end, heartbeat, stop, error).
+  recovery by periodic queries (a gap in Zenoh's sequence numbers is re-requested from the cache, and
+  every ``--recovery-period-s`` the cache is asked for anything after the last batch received); a
+  sample-miss listener reports what Zenoh could not recover. Gaps that stay open longer than
+  ``--replay-after-s`` are asked for again through the collector's own replay queryable
+  (``loco/<run>/replay/<collector>``): measured here, Zenoh's history on a restarted recorder
+  sometimes returns nothing for a publisher.
+* ``loco/<run>/ev/*``: the same for events (start, episode_end, heartbeat, stop, error), with
+  heartbeat-based recovery.
 * ``loco/<run>/alive/*``: liveliness; a collector whose token disappears without a stop event is
   marked ``lost`` (with the last ``seq`` seen).
 
 Every payload is validated with :func:`schemas.decode` (events: :func:`schemas.decode_event`) and its
 header checked against the key it came on. Bad ones are counted, reported on stderr (rate-limited)
 and written unchanged to the quarantine channel; the recorder keeps going. Good ones are written as
-they came (no re-encoding) through :class:`pipeline.archive.writer.SegmentWriter` (chunks flushed at
-least every ``--flush-s``, segments rotated by size and age).
+they came (no re-encoding) through :class:`pipeline.archive.writer.SegmentWriter` on a thread of its
+own (compression, CRC and file writes overlap with receiving and validating), chunks flushed at least
+every ``--flush-s``, segments rotated by size and age. Zenoh's callback threads only copy the payload
+into a bounded queue; the loop that drains it never calls into Zenoh (replay queries go out from a
+helper thread), so back-pressure can never close a cycle through Zenoh's threads.
 
 Accounting per collector (``runs/<run>/manifest.json``, a :class:`schemas.RunManifest` rewritten
-atomically every ``--manifest-s`` and on exit): batches ``received`` and ``recovered`` (a batch counts as
-recovered when it fills a gap below the highest ``seq`` already seen, or was created before this
-recorder subscribed, i.e. it came from the collector's cache), ``duplicates`` dropped, ``missing`` /
+atomically every ``--manifest-s`` and on exit): batches ``received`` and ``recovered`` (Zenoh does not
+say which samples came from a cache, so a batch counts as recovered when it came through the replay
+queryable, fills a gap below the highest ``seq`` already seen, or was created before this recorder
+subscribed, i.e. it came from the collector's cache as history), ``duplicates`` dropped, ``missing`` /
 ``gaps`` in ``0..last_seq``, ``quarantined`` payloads, ``transitions`` (rows), ``lost`` and ``stopped``.
 
 Restart: a recorder started on a run directory that already holds segments reads them first (finished
 or not; an unfinished one is read up to its last complete chunk) to rebuild the accounting, then
-opens the next segment; history from the collectors' caches fills what the killed recorder missed.
+opens the next segment; history from the collectors' caches (and their replay queryables) fills what
+the killed recorder missed, within the caches' depth (``loco collect --cache-depth``, 256 batches).
 
 It stops on SIGINT / SIGTERM, after ``--seconds``, or with ``--until-collectors-stop N`` once N
-collectors have sent stop (or were lost) and no stopped collector has missing batches (waiting at most
-``--stop-grace-s`` for late ones). The last stdout line is a JSON summary.
+collectors have sent stop (or have been lost for ``--lost-grace-s``) and no stopped collector has
+missing batches (waiting at most ``--stop-grace-s`` for late ones); and after a write error (disk
+full: exit code 1, ``"exit": "write_error"``). The last stdout line is a JSON summary.
 
 Example::
 
@@ -49,6 +60,7 @@ import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
+from datetime import timedelta
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -90,8 +102,13 @@ class RecordConfig:
     """Validated messages buffered before the MCAP writer thread."""
     until_collectors_stop: int | None = None
     """Exit once this many collectors sent stop (or were lost) and nothing they published is missing."""
+    recovery_period_s: float = 1.0
+    """Zenoh recovery: query each collector's cache this often (s) for batches after the last received."""
     replay_after_s: float = 1.0
     """Ask a collector to re-send (``loco/<run>/replay/<collector>``) batches missing this long (s)."""
+    lost_grace_s: float = 10.0
+    """With --until-collectors-stop: a lost collector counts as finished only after this long (s)
+    without its liveliness token (a collector cut off by a network partition comes back)."""
     stop_grace_s: float = 10.0
     """With --until-collectors-stop: how long to wait for missing batches after the last stop (s)."""
     seconds: float | None = None
@@ -179,6 +196,7 @@ class _Collector:
     start: dict[str, Any] | None = None
     heartbeat: dict[str, Any] | None = None
     gap_since: float | None = None
+    lost_since: float | None = None
     replay_at: float = 0.0
     replayed: int = 0
 
@@ -291,6 +309,9 @@ class Recorder:
             raise UserError(f"--run-id {cfg.run_id!r} must match {ID_PATTERN.pattern}")
         if cfg.history < 0 or cfg.queue_size < 1 or cfg.flush_s <= 0 or cfg.manifest_s <= 0:
             raise UserError("--history must be >= 0, --queue-size >= 1, --flush-s and --manifest-s > 0")
+        if cfg.recovery_period_s <= 0 or cfg.replay_after_s <= 0 or cfg.write_queue < 1 or cfg.lost_grace_s < 0:
+            raise UserError("--recovery-period-s, --replay-after-s must be > 0, --write-queue >= 1, "
+                            "--lost-grace-s >= 0")
         if cfg.until_collectors_stop is not None and cfg.until_collectors_stop < 1:
             raise UserError("--until-collectors-stop must be >= 1")
         self.cfg = cfg
@@ -312,6 +333,7 @@ class Recorder:
         self._replays: queue.Queue[tuple[str, str] | None] = queue.Queue()
         self.subscribed_ns = _FAR
         self.exit_reason = "signal"
+        self.manifest_error: OSError | None = None
 
     # ------------------------------------------------------------------ helpers
     def _collector(self, collector_id: str) -> _Collector:
@@ -469,9 +491,13 @@ class Recorder:
         state = self._collector(collector_id)
         state.alive = alive
         if alive:
+            if state.lost:
+                self._error(f"collector {collector_id} is back (liveliness token again)")
             state.lost = False
+            state.lost_since = None
         elif not state.stopped:
             state.lost = True
+            state.lost_since = time.monotonic()
             self._error(f"collector {collector_id} lost (liveliness gone, no stop event), last seq {state.last_seq}")
 
     def _on_miss(self, source: str, count: int) -> None:
@@ -576,12 +602,23 @@ class Recorder:
         )
 
     def write_manifest(self, finished: bool = False) -> RunManifest:
-        """Write ``manifest.json`` atomically (tmp file + rename)."""
+        """Write ``manifest.json`` atomically (tmp file + rename); returns it (written or not).
+
+        An ``OSError`` (disk full, ...) is reported and remembered in :attr:`manifest_error`, not raised:
+        the recorder then stops like after any write error.
+        """
         manifest = self.manifest(finished)
         path = self.run_dir / "manifest.json"
         tmp = path.with_name(f".manifest.json.{os.getpid()}.tmp")
-        tmp.write_text(manifest.to_json())
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(manifest.to_json())
+            os.replace(tmp, path)
+        except OSError as err:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            if self.manifest_error is None:
+                self._error(f"cannot write {path}: {err}")
+            self.manifest_error = err
         return manifest
 
     # ------------------------------------------------------------------ stop condition
@@ -590,7 +627,10 @@ class Recorder:
         n = self.cfg.until_collectors_stop
         if n is None:
             return False
-        finished = [s for s in self.collectors.values() if s.stopped or s.lost]
+        now = time.monotonic()
+        lost_for = self.cfg.lost_grace_s
+        finished = [s for s in self.collectors.values() if s.stopped or (
+            s.lost and s.lost_since is not None and now - s.lost_since >= lost_for)]
         if len(finished) < n:
             since[0] = None
             return False
@@ -649,7 +689,7 @@ class Recorder:
         try:
             self.subscribed_ns = time.time_ns()
             history = ext.HistoryConfig(detect_late_publishers=True, max_samples=max(cfg.history, 1))
-            recovery = ext.RecoveryConfig(heartbeat=None, periodic_queries=__import__("datetime").timedelta(seconds=1)) if os.environ.get("LOCO_NOHB") else ext.RecoveryConfig(heartbeat=True, periodic_queries=None)
+            recovery = ext.RecoveryConfig(heartbeat=None, periodic_queries=timedelta(seconds=cfg.recovery_period_s))
             tx_sub = ext.declare_advanced_subscriber(
                 session, tx_key(cfg.run_id), on_tx, history=history, recovery=recovery, subscriber_detection=True
             )
@@ -695,6 +735,9 @@ class Recorder:
                 if now >= next_manifest:
                     self.write_manifest()
                     next_manifest = now + cfg.manifest_s
+                    if self.manifest_error is not None:
+                        self.exit_reason = "write_error"
+                        break
                 if self.stop.is_set():
                     self.exit_reason = "signal"
                     break
@@ -721,8 +764,16 @@ class Recorder:
                 except Exception:
                     if self.stage.error is None:
                         raise
-            self.stage.close()
-            manifest = self.write_manifest(finished=self.stage.error is None)
+            try:
+                self.stage.close()
+            except Exception as err:  # finishing the open segment failed (disk full, ...)
+                self.stage.error = err
+                self._error(f"finishing the segment failed: {err}")
+            if self.stage.error is not None:
+                self.exit_reason = "write_error"
+            manifest = self.write_manifest(finished=self.stage.error is None and self.manifest_error is None)
+            if self.manifest_error is not None:
+                self.exit_reason = "write_error"
         return self.summary(manifest, time.perf_counter() - started)
 
     def summary(self, manifest: RunManifest, seconds: float) -> dict[str, Any]:

@@ -46,7 +46,8 @@ def test_peer_defaults_are_loopback_only() -> None:
     assert get(conf, "connect/endpoints") == [LOCAL_ROUTER] == ["tcp/127.0.0.1:7447"]
     assert get(conf, "scouting/multicast/enabled") is False
     assert get(conf, "timestamping/enabled") is True
-    assert get(conf, "transport/link/tx/queue/congestion_control/block/wait_before_close") == 60_000_000
+    assert get(conf, "transport/link/tx/queue/congestion_control/block/wait_before_close") == 10_000_000
+    assert get(conf, "transport/shared_memory/enabled") is False
 
 
 def test_router_defaults_and_flags_override() -> None:

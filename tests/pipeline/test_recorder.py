@@ -246,3 +246,21 @@ def test_recorder_fills_a_gap_from_the_collectors_replay_queryable(procs: Procs,
     assert account["missing"] == 0 and account["recovered"] >= 1 and summary["replay_queries"] >= 1
     assert asked and "first=3" in asked[0]
     assert sorted(mcap_seqs(out / run)["c0"]) == list(range(6))
+
+
+def test_a_lost_collector_counts_as_finished_only_after_the_grace_time(tmp_path: Path) -> None:
+    from pipeline.recorder import RecordConfig, Recorder
+
+    recorder = Recorder(RecordConfig(run_id="g", out=tmp_path, until_collectors_stop=2, lost_grace_s=5.0))
+    recorder._on_alive("loco/g/alive/c0", True)
+    recorder._on_alive("loco/g/alive/c1", True)
+    recorder.collectors["c0"].stopped = True
+    grace: list[float | None] = [None]
+    recorder._on_alive("loco/g/alive/c1", False)  # a partition, or a crash: lost from now on
+    assert recorder.collectors["c1"].lost and not recorder._done_waiting(grace)
+    recorder._on_alive("loco/g/alive/c1", True)  # it came back: not lost
+    assert not recorder.collectors["c1"].lost and not recorder._done_waiting(grace)
+    recorder._on_alive("loco/g/alive/c1", False)
+    recorder.collectors["c1"].lost_since = time.monotonic() - 6.0  # gone for longer than the grace time
+    assert recorder._done_waiting(grace) and recorder.exit_reason == "collectors_stopped"
+    assert recorder.manifest(finished=False).collectors["c1"].lost

@@ -36,7 +36,8 @@ def procs(tmp_path: Path) -> Iterator[Procs]:
 def test_sigkilled_collector_is_marked_lost_and_the_rest_carry_on(procs: Procs, tmp_path: Path) -> None:
     router = start_router(procs)
     run, out = "kill1", tmp_path / "runs"
-    recorder = procs.start("recorder", *recorder_args(run, out, router, "--until-collectors-stop", "3"))
+    recorder = procs.start("recorder", *recorder_args(run, out, router, "--until-collectors-stop", "3",
+                                                      "--lost-grace-s", "1"))
     wait_for(recorder.json_lines, 30, "the recorder to subscribe")
     victim = procs.start("c2", *collector_args(run, "c2", router, "--seconds", "60"))
     survivors = [

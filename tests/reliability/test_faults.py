@@ -85,10 +85,6 @@ def test_full_disk_exits_nonzero_and_what_was_written_reads_back(procs: Procs, t
     print("full disk: batches readable", {k: len(v) for k, v in seqs.items()}, "segments", len(segments))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "recorder bug: after the write error, Recorder.run() rewrites manifest.json (pipeline/recorder.py:725 -> "
-    "write_manifest:583, tmp.write_text) on the same full disk; the OSError ENOSPC escapes as a traceback and "
-    "the JSON summary (exit: write_error) is never printed"))
 @pytest.mark.timeout(90)
 def test_full_disk_is_reported_in_one_line_with_a_summary(procs: Procs, tiny_disk: Path) -> None:
     recorder, code, _ = _fill_the_disk(procs, tiny_disk)

@@ -107,10 +107,6 @@ def test_peers_on_separate_hosts_get_data_through_the_router(procs: Procs, hosts
     wait_for(lambda: _received(run_dir, 1), 25, "any batch through the router in peer mode")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "recorder bug: a collector whose liveliness token vanishes during a partition is marked lost and counted "
-    "towards --until-collectors-stop at once (pipeline/recorder.py), so the recorder exits ~lease after the "
-    "cut while both collectors are still running and reconnecting; everything they publish afterwards is lost"))
 @pytest.mark.timeout(150)
 def test_three_second_link_cut_until_collectors_stop(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
     recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2", cache=4096, seconds=14)
@@ -132,7 +128,7 @@ def test_three_second_link_cut_until_collectors_stop(procs: Procs, hosts: Hosts,
 @pytest.mark.slow  # ~70 s: the collectors' BLOCK puts stall on the dead link (see RELIABILITY.md)
 @pytest.mark.timeout(200)
 def test_three_second_link_cut_is_healed_with_zero_loss(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
-    """The recorder runs for a fixed time (not --until-collectors-stop, see the xfail above)."""
+    """The recorder runs for a fixed time (the --until-collectors-stop variant is the test above)."""
     t0 = time.monotonic()
     recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2b", cache=4096, seconds=8,
                                            stop=("--seconds", "100"))
