@@ -49,11 +49,15 @@ class Scale:
     sample_efficiency: bool
     sizes: tuple[int, ...] = ()
     se_steps: int = 300
+    episode_s: float = 20.0
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
 
 
 SCALES: dict[str, Scale] = {
+    # short episodes and larger held-out shares so a tiny archive still has test episodes
     "smoke": Scale(envs=2, transitions=1200, learn_steps=40, seeds=(0,), plan_seconds=1.0, horizons=(1, 5, 10),
-                   sample_efficiency=False),
+                   sample_efficiency=False, episode_s=2.0, val_fraction=0.2, test_fraction=0.3),
     "demo": Scale(envs=8, transitions=16000, learn_steps=600, seeds=(0,), plan_seconds=6.0,
                   horizons=(1, 5, 10, 25, 50), sample_efficiency=False),
     "paper": Scale(envs=16, transitions=60000, learn_steps=3000, seeds=(0, 1, 2), plan_seconds=10.0,
@@ -155,14 +159,16 @@ def run_demo(cfg: DemoConfig) -> dict:
     if cfg.from_archive is None:
         launch = ["launch", "--run-id", run_id, "--out", str(cfg.out), "--collectors", "2", "--envs", str(scale.envs),
                   "--policy", policy, "--noise", str(cfg.noise), "--transitions", str(scale.transitions),
-                  "--no-progress"]
+                  "--episode-s", str(scale.episode_s), "--no-progress"]
         if policy == "expert":
             launch += ["--checkpoint", str(SHIPPED_EXPERT / "latest")]
         steps.run("launch", launch)
     steps.run("info", ["info", str(run_dir), "--json"], check=False)
     for seed in scale.seeds:
         steps.run(f"learn_seed{seed}", ["learn", "--all", "--archive", str(run_dir), "--checkpoints", str(ckpt),
-                                        "--seed", str(seed), "--steps", str(scale.learn_steps), "--no-progress"])
+                                        "--seed", str(seed), "--steps", str(scale.learn_steps), "--no-progress",
+                                        "--val-fraction", str(scale.val_fraction),
+                                        "--test-fraction", str(scale.test_fraction)])
     eval_args = ["eval-dynamics", "--archive", str(run_dir), "--checkpoints", str(ckpt), "--out",
                  str(run_dir / "eval"), "--seeds", *map(str, scale.seeds), "--horizons", *map(str, scale.horizons)]
     if scale.sample_efficiency:

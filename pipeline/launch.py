@@ -60,6 +60,8 @@ class LaunchConfig:
     """Wall time per collector before it stops (s)."""
     seed: int = 0
     """Collector i uses seed + i."""
+    episode_s: float | None = None
+    """Episode length before truncation (s of sim time), passed to every collector (default: theirs)."""
     port: int = 0
     """Router port on 127.0.0.1 (0: a free one)."""
     compression: Literal["zstd", "lz4", "none"] = "lz4"
@@ -218,6 +220,8 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
                 "--seed", str(cfg.seed + i), *bus]
         if cfg.checkpoint is not None:
             args += ["--checkpoint", str(cfg.checkpoint)]
+        if cfg.episode_s is not None:
+            args += ["--episode-s", str(cfg.episode_s)]
         if cfg.transitions is not None:
             args += ["--transitions", str(cfg.transitions)]
         if cfg.seconds is not None:

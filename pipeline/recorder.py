@@ -66,6 +66,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
+from pipeline.archive.errors import ArchiveWriteError
 from pipeline.bus import BusConfig, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
@@ -721,9 +722,11 @@ class Recorder:
                                 self._handle(items.queue.get_nowait())
                             except queue.Empty:
                                 break
-                except Exception:
-                    if self.stage.error is None:
+                except Exception as err:
+                    if self.stage.error is None and not isinstance(err, OSError | ArchiveWriteError):
                         raise
+                    if self.stage.error is None:  # a write error seen here before the writer thread said so
+                        self.stage.error = err
                 now = time.monotonic()
                 if now >= next_flush:
                     self.stage.submit("maybe_flush")
@@ -761,9 +764,12 @@ class Recorder:
                     self._handle(items.queue.get_nowait())
                 except queue.Empty:
                     break
-                except Exception:
-                    if self.stage.error is None:
+                except Exception as err:
+                    if self.stage.error is None and not isinstance(err, OSError | ArchiveWriteError):
                         raise
+                    if self.stage.error is None:
+                        self.stage.error = err
+                    break
             try:
                 self.stage.close()
             except Exception as err:  # finishing the open segment failed (disk full, ...)
