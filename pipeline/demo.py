@@ -59,7 +59,7 @@ SCALES: dict[str, Scale] = {
     "smoke": Scale(envs=2, transitions=1200, learn_steps=40, seeds=(0,), plan_seconds=1.0, horizons=(1, 5, 10),
                    sample_efficiency=False, episode_s=2.0, val_fraction=0.2, test_fraction=0.3),
     "demo": Scale(envs=8, transitions=16000, learn_steps=600, seeds=(0,), plan_seconds=6.0,
-                  horizons=(1, 5, 10, 25, 50), sample_efficiency=False),
+                  horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 5000), se_steps=200),
     "paper": Scale(envs=16, transitions=60000, learn_steps=3000, seeds=(0, 1, 2), plan_seconds=10.0,
                    horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 10000, 100000), se_steps=1500),
 }

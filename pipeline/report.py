@@ -173,9 +173,10 @@ def _fig_candles(plans: dict[str, dict[str, Any]], path: Path) -> bool:
 def _fig_sample_efficiency(rows: list[dict[str, Any]], path: Path) -> bool:
     by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
     for row in rows:
-        err = row.get("val_state_err", row.get("one_step_err"))
-        if err is not None and math.isfinite(err):
-            by[row["variant"]][row.get("transitions", row.get("size"))].append(err)
+        err = row.get("test_one_step_err", row.get("val_state_err"))
+        size = row.get("n_train", row.get("transitions"))
+        if err is not None and size is not None and math.isfinite(err):
+            by[row["variant"]][size].append(err)
     if not by:
         return False
     fig, ax = plt.subplots(figsize=(6.4, 4.2))

@@ -19,7 +19,7 @@ def make_run(root: Path) -> Path:
     (run / "eval" / "eval.json").write_text(json.dumps({
         "kstep": kstep, "physics": [{"variant": "lnn_fd", "seed": 0, "mass_rel_frob": 0.5, "spd_fraction": 1.0,
                                      "energy_residual_rms": 2.0, "true_energy_residual_rms": 1.5}],
-        "sample_efficiency": [{"variant": "bnn", "transitions": n, "val_state_err": 1.0 / n} for n in (100, 1000)],
+        "sample_efficiency": [{"variant": "bnn", "n_train": n, "test_one_step_err": 1.0 / n} for n in (100, 1000)],
         "claims": {"lnn_fd_vs_bnn_25_step": {"holds": False, "reduction": -1.0}},
     }))
     for v in ("bnn", "lnn_fd"):
