@@ -52,6 +52,9 @@ class LearnConfig:
     """Seed of weights and sampling (recorded in the manifest)."""
     steps: int = 2000
     """Gradient steps per variant (ignored with --follow, which runs until stopped)."""
+    dreamer_steps: int | None = None
+    """Gradient steps of the dreamer heads (default: ``--steps``). The cloned policy π_θ warm-starts
+    the planner, whose tracking follows it; it keeps improving long after the dynamics models stop."""
     batch_size: int = 256
     """Transitions per step and rank."""
     lr: float = 1e-3
@@ -126,8 +129,13 @@ def load_dataset(cfg: LearnConfig, files: list[Path] | None = None) -> OfflineDa
     return OfflineDataset.from_columns(cols, dcfg, data_hash)
 
 
-def _train_config(cfg: LearnConfig) -> TrainConfig:
-    return TrainConfig(steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, eval_every=cfg.eval_every,
+def steps_for(cfg: LearnConfig, variant: str) -> int:
+    """Gradient steps for ``variant``: ``--dreamer-steps`` for the dreamer heads, else ``--steps``."""
+    return cfg.dreamer_steps if variant == "dreamer" and cfg.dreamer_steps is not None else cfg.steps
+
+
+def _train_config(cfg: LearnConfig, variant: str = "") -> TrainConfig:
+    return TrainConfig(steps=steps_for(cfg, variant), batch_size=cfg.batch_size, lr=cfg.lr, eval_every=cfg.eval_every,
                        seed=cfg.seed, device=cfg.device, hidden=cfg.hidden)
 
 
@@ -135,7 +143,7 @@ def _publish(cfg: LearnConfig, trainer: Trainer, ds: OfflineDataset, ctx: ddp.Di
     variant = trainer.task.variant
     final = trainer.history[-1]
     train_cfg: dict[str, Any] = {
-        "train": asdict(_train_config(cfg)),
+        "train": asdict(_train_config(cfg, variant)),
         "seed": cfg.seed,
         "archive": str(cfg.archive),
         "max_transitions": cfg.max_transitions,
@@ -179,15 +187,15 @@ def _init_from(task: Any, path: Path) -> None:
 
 
 def train_one(cfg: LearnConfig, variant: str, ds: OfflineDataset, ctx: ddp.DistContext) -> Path | None:
-    """Train ``variant`` for ``cfg.steps``; rank 0 writes the checkpoint (returns its directory)."""
+    """Train ``variant`` for :func:`steps_for` steps; rank 0 writes the checkpoint (returns its directory)."""
     torch.manual_seed(cfg.seed)
     t0 = time.monotonic()
     task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon)
     if cfg.init_from is not None:
         _init_from(task, cfg.init_from)
     torch.manual_seed(cfg.seed * 1000 + ctx.rank)  # per-rank sampling stream
-    trainer = Trainer(task, ds, _train_config(cfg), ctx)
-    trainer.run(cfg.steps, progress=cfg.progress)
+    trainer = Trainer(task, ds, _train_config(cfg, variant), ctx)
+    trainer.run(steps_for(cfg, variant), progress=cfg.progress)
     path = None
     if ctx.is_main:
         path = _publish(cfg, trainer, ds, ctx, t0)
@@ -210,7 +218,7 @@ def follow(cfg: LearnConfig, variant: str, ctx: ddp.DistContext) -> list[Path]:
     t0 = time.monotonic()
     task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon)
     torch.manual_seed(cfg.seed * 1000 + ctx.rank)
-    trainer = Trainer(task, ds, _train_config(cfg), ctx)
+    trainer = Trainer(task, ds, _train_config(cfg, variant), ctx)
     seen = _fingerprint(files)
     last_poll = last_pub = time.monotonic()
     published: list[Path] = []
@@ -255,8 +263,8 @@ def run(cfg: LearnConfig) -> list[Path]:
         raise UserError(f"unknown variant {bad[0]!r}; choose one of {', '.join(ALL_VARIANTS)}")
     if not Path(cfg.archive).exists():
         raise FileNotFoundError(f"no archive at {cfg.archive}")
-    if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1:
-        raise UserError("--steps, --batch-size and --eval-every must be >= 1")
+    if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:
+        raise UserError("--steps, --dreamer-steps, --batch-size and --eval-every must be >= 1")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     ctx = ddp.init()

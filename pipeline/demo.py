@@ -33,7 +33,7 @@ from pipeline.errors import UserError
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED_EXPERT = REPO / "checkpoints" / "expert"
-PLAN_VARIANTS = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "expert")
+PLAN_VARIANTS = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "policy", "expert")
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,8 @@ class Scale:
     episode_s: float = 20.0
     val_fraction: float = 0.1
     test_fraction: float = 0.1
+    dreamer_steps: int | None = None  # default: learn_steps
+    plan_episodes: int = 1
 
 
 SCALES: dict[str, Scale] = {
@@ -59,9 +61,11 @@ SCALES: dict[str, Scale] = {
     "smoke": Scale(envs=2, transitions=1200, learn_steps=40, seeds=(0,), plan_seconds=1.0, horizons=(1, 5, 10),
                    sample_efficiency=False, episode_s=2.0, val_fraction=0.2, test_fraction=0.3),
     "demo": Scale(envs=8, transitions=16000, learn_steps=600, seeds=(0,), plan_seconds=6.0,
-                  horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 5000), se_steps=200),
+                  horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 5000), se_steps=200,
+                  dreamer_steps=3000),
     "paper": Scale(envs=16, transitions=60000, learn_steps=3000, seeds=(0, 1, 2), plan_seconds=10.0,
-                   horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 10000, 100000), se_steps=1500),
+                   horizons=(1, 5, 10, 25, 50), sample_efficiency=True, sizes=(1000, 10000, 100000), se_steps=1500,
+                   dreamer_steps=6000, plan_episodes=3),
 }
 
 
@@ -168,7 +172,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         steps.run(f"learn_seed{seed}", ["learn", "--all", "--archive", str(run_dir), "--checkpoints", str(ckpt),
                                         "--seed", str(seed), "--steps", str(scale.learn_steps), "--no-progress",
                                         "--val-fraction", str(scale.val_fraction),
-                                        "--test-fraction", str(scale.test_fraction)])
+                                        "--test-fraction", str(scale.test_fraction),
+                                        "--dreamer-steps", str(scale.dreamer_steps or scale.learn_steps)])
     eval_args = ["eval-dynamics", "--archive", str(run_dir), "--checkpoints", str(ckpt), "--out",
                  str(run_dir / "eval"), "--seeds", *map(str, scale.seeds), "--horizons", *map(str, scale.horizons)]
     if scale.sample_efficiency:
@@ -182,6 +187,7 @@ def run_demo(cfg: DemoConfig) -> dict:
             time.sleep(2.0)
             for variant in PLAN_VARIANTS:
                 args = ["plan", "--variant", variant, "--preset", "realtime", "--seconds", str(scale.plan_seconds),
+                        "--episodes", str(scale.plan_episodes),
                         "--rrd", str(run_dir / "plan" / f"{variant}.rrd"), "--out", str(run_dir / "plan")]
                 if variant == "expert":
                     args += ["--checkpoints", str(REPO / "checkpoints")]

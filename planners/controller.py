@@ -102,7 +102,8 @@ class Controller:
     """Closed-loop controller of env 0 of ``env``.
 
     Args:
-        variant: dynamics variant, ``"expert"`` or ``"oracle"``.
+        variant: dynamics variant, ``"expert"`` (the PPO policy alone), ``"policy"`` (the cloned
+            π_θ alone: what the planner warm-starts from) or ``"oracle"``.
         comps: loaded models.
         mppi: planner config (ignored for the expert).
         env: the environment (its ``obs`` config must be :func:`obs_config_for`).
@@ -114,7 +115,7 @@ class Controller:
         self.variant, self.comps, self.env = variant, comps, env
         self.layout = ObsLayout(env.cfg.obs, env.ctrl_dt)
         self.policy, self.policy_name = warm_policy(comps)
-        self.privileged = privileged or comps.estimator is None or variant == "oracle"
+        self.privileged = privileged or comps.estimator is None or variant in ("oracle", "policy")
         self.estimator = None if self.privileged else EstimatorAdapter(comps.estimator)
         self.world: Any = None
         self.planner: MPPI | None = None
@@ -131,7 +132,7 @@ class Controller:
             )
         elif variant == "oracle":
             self.world = MujocoWorld(env.models[0], env.substeps, policy=self.policy, layout=self.layout)
-        elif variant != "expert":
+        elif variant not in ("expert", "policy"):
             raise ValueError(f"unknown variant {variant!r}")
         if self.world is not None:
             self.planner = MPPI(self.world, mppi)
@@ -167,7 +168,7 @@ class Controller:
         t0 = time.perf_counter()
         obs = env.obs[0]
         q_true, qd_true, origin = true_canonical(env.qpos[0], env.qvel[0])
-        if self.variant == "expert":
+        if self.variant in ("expert", "policy"):
             t1, c1 = time.perf_counter(), time.process_time()
             action = self.policy(torch.as_tensor(obs, dtype=torch.float32)[None])[0].double().numpy()
             t2, c2 = time.perf_counter(), time.process_time()

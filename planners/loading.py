@@ -155,7 +155,7 @@ def load_components(
     """Load what planning with ``variant`` needs.
 
     Args:
-        variant: a dynamics variant, ``"expert"`` or ``"oracle"``.
+        variant: a dynamics variant, ``"expert"``, ``"policy"`` (π_θ alone) or ``"oracle"``.
         source: where checkpoints live; None: nothing is loaded (random / fallbacks only).
         version: version of the dynamics checkpoint (heads always use ``latest``).
         allow_random: use untrained models where checkpoints are missing (dynamics, actuator and
@@ -170,14 +170,17 @@ def load_components(
     names: list[str] = []
     if variant in DYNAMICS:
         names += [variant, "actuator", "dreamer"]
-    elif variant == "oracle":
+    elif variant in ("oracle", "policy"):
         names += ["dreamer"]
-    if want_estimator and variant != "oracle":
+    if want_estimator and variant not in ("oracle", "policy"):
         names.append("estimator")
     for name in names:
         wanted = version if name == variant else "latest"
         loaded[name] = None if source is None else load_store_module(source, name, wanted)
     expert = None if source is None else load_expert(source)
+    if variant == "policy" and loaded.get("dreamer") is None and not allow_random:
+        where = source.describe() if source is not None else "nowhere (no checkpoint source)"
+        raise UserError(f"no dreamer checkpoint found in {where}; train one with `loco learn --variant dreamer`")
     if variant == "expert" and expert is None:
         where = source.describe() if source is not None else "nowhere (no checkpoint source)"
         raise UserError(f"no expert checkpoint found in {where}; train one with `loco train-expert`")

@@ -62,6 +62,11 @@ class MPPIConfig:
     action_high: float = 4.0
     warm_start: bool = True
     """Start from the previous plan shifted by one step (else from zeros)."""
+    center: Literal["plan", "policy"] = "plan"
+    """Centre of the first iteration's Gaussian: ``plan``, the warm mean (shifted previous plan, as
+    PIP-Loco and TD-MPC2 do); ``policy``, the actions of the noiseless policy rollout (policy-guided
+    sampling: the planner refines π_θ locally and the shifted plan joins as one fixed candidate).
+    Needs ``policy_trajectories >= 1``."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -73,6 +78,8 @@ class MPPIConfig:
             raise ValueError(f"elites must be in [1, samples], got {self.elites}")
         if not 0.0 < self.smoothing <= 1.0:
             raise ValueError("smoothing must be in (0, 1]")
+        if self.center == "policy" and self.policy_trajectories < 1:
+            raise ValueError("center='policy' needs policy_trajectories >= 1")
         if self.action_low >= self.action_high or self.min_std > self.max_std:
             raise ValueError("need action_low < action_high and min_std <= max_std")
 
@@ -85,11 +92,16 @@ class MPPIConfig:
 
 
 PRESETS: dict[str, MPPIConfig] = {
-    "default": MPPIConfig(),
+    # the published settings, sampling around the policy's rollout (around the shifted plan the
+    # robot falls within a second over every learned model here; README "Planner")
+    "default": MPPIConfig(center="policy"),
     # ≥ 50 Hz median over lnn_fd on 2 shared CPU cores (measured by `loco bench planner`):
-    # short horizon, few samples, one iteration, heavy warm start from the policy.
+    # short horizon, few samples, one iteration, sampling around the policy's rollout (around the
+    # shifted plan, every learned model and even MuJoCo itself fall within 1-3 s at this horizon;
+    # README "Planner").
     "realtime": MPPIConfig(
-        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, init_std=0.1, temperature=0.5
+        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, init_std=0.1, temperature=0.5,
+        center="policy",
     ),
     # MuJoCo as the model: physics is the cost, so fewer samples than `default`.
     "oracle": MPPIConfig(horizon=8, samples=64, iterations=2, elites=16, policy_trajectories=8),
@@ -228,7 +240,7 @@ class MPPI:
         """Plan from ``root`` and return the first action (and, if ``trace``, paths for display)."""
         cfg, world = self.cfg, self.world
         h, a_dim = cfg.horizon, self.action_dim
-        mean = self._clip(self.warm_mean)
+        mean = warm = self._clip(self.warm_mean)
         std = torch.full((h, a_dim), cfg.init_std).clamp(cfg.min_std, cfg.max_std)
 
         pool_actions: list[Tensor] = []
@@ -237,13 +249,15 @@ class MPPI:
         n_pi = cfg.policy_trajectories
         n_random = cfg.samples - n_pi
         bounds = (cfg.action_low, cfg.action_high)
-        combined = n_pi > 0 and hasattr(world, "rollout_with_policy")
+        combined = n_pi > 0 and hasattr(world, "rollout_with_policy") and cfg.center == "plan"
         if n_pi > 0 and not combined:
             pi = world.policy_rollout(root, n_pi, h, cfg.policy_noise, self.generator, bounds)
             if pi is None:
                 n_random = cfg.samples
             else:
                 self._add(pi, pool_actions, pool_returns, pool_xyz)
+                if cfg.center == "policy":  # sample around π's noiseless rollout (row 0)
+                    mean = self._clip(pi.actions[0])
         best = torch.tensor(-float("inf"))
         last: Rollout | None = None
         for it in range(cfg.iterations):
@@ -251,6 +265,8 @@ class MPPI:
             if n_random:
                 noise[0] = 0.0  # the current mean is always a candidate
             actions = self._clip(mean + std * noise)
+            if it == 0 and n_random and cfg.center == "policy":
+                actions[0] = warm  # the shifted previous plan stays a candidate
             parts_a, parts_r = list(pool_actions), list(pool_returns)
             if it == 0 and combined:
                 both = world.rollout_with_policy(  # type: ignore[attr-defined]

@@ -43,7 +43,7 @@ from planners.loading import Components, LocalSource, Source, ZenohSource, load_
 from planners.mppi import MPPIConfig
 from planners.rerun_trace import PlanTrace
 
-Variant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "expert", "oracle"]
+Variant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "expert", "policy", "oracle"]
 PresetName = Literal["default", "realtime", "oracle", "test"]
 
 DEFAULT_SCHEDULE: tuple[tuple[float, float, float], ...] = ((0.5, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.3, 0.0))
@@ -54,8 +54,9 @@ class PlanConfig:
     """``loco plan``: closed-loop planning episodes in MuJoCo with an evaluation record."""
 
     variant: tuple[Variant, ...] = ("lnn_fd",)
-    """Model(s) to plan with: a dynamics variant, ``expert`` (the PPO policy alone) or ``oracle``
-    (MPPI with MuJoCo as the model)."""
+    """Model(s) to plan with: a dynamics variant, ``expert`` (the PPO policy alone), ``policy`` (the
+    cloned π_θ alone, the planner's warm start: does planning add anything?) or ``oracle`` (MPPI with
+    MuJoCo as the model)."""
     preset: PresetName | None = None
     """MPPI preset; default ``default`` (``oracle`` for the oracle)."""
     checkpoints: Path = Path("checkpoints")
@@ -204,7 +205,7 @@ class Evaluator:
         record: dict[str, Any] = {
             "variant": self.variant,
             "preset": self.preset,
-            "weights": "trained" if self.variant in ("expert", "oracle") else self.comps.weights,
+            "weights": "trained" if self.variant in ("expert", "policy", "oracle") else self.comps.weights,
             "privileged": ctrl.privileged,
             "episodes": cfg.episodes,
             "seconds": cfg.seconds,

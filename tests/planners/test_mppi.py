@@ -126,6 +126,34 @@ def test_policy_trajectories_join_the_elites() -> None:
     assert torch.allclose(result.mean, target, atol=1e-5)
 
 
+def test_policy_centre_samples_around_the_policy_and_keeps_the_old_plan() -> None:
+    policy = torch.tensor([[2.0, -2.0]] * 4)
+    world = QuadraticWorld(torch.zeros(4, 2), policy_actions=policy)
+    seen: list[Tensor] = []
+    inner = world.rollout
+
+    def spy(root: Any, actions: Tensor) -> Rollout:
+        seen.append(actions.clone())
+        return inner(root, actions)
+
+    world.rollout = spy  # type: ignore[method-assign]
+    cfg = dataclasses.replace(CFG, horizon=4, samples=66, iterations=1, elites=4, policy_trajectories=2,
+                              init_std=0.05, center="policy")
+    planner = MPPI(world, cfg)
+    planner._prev_mean = torch.full((4, 2), 0.5)  # a previous plan: its shift is the warm start
+    planner.plan(None)
+    random = seen[-1]  # the policy rollouts come first, then one batch of Gaussian samples
+    assert random.shape == (64, 4, 2)
+    assert torch.equal(random[0], torch.full((4, 2), 0.5))  # the shifted previous plan is a candidate
+    torch.testing.assert_close(random[1:].mean(0), policy, atol=0.03, rtol=0)  # the rest sit around π
+    assert float((random[1:] - policy).std()) == pytest.approx(0.05, rel=0.2)
+
+
+def test_policy_centre_needs_policy_trajectories() -> None:
+    with pytest.raises(ValueError, match="policy_trajectories"):
+        MPPIConfig(center="policy", policy_trajectories=0)
+
+
 def test_discounted_returns_by_hand() -> None:
     r = torch.tensor([[1.0, 1.0, 1.0]])
     got = discounted_returns(r, torch.tensor([10.0]), 0.5)

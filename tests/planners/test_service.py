@@ -84,6 +84,18 @@ def test_local_checkpoints_estimator_in_the_loop_and_follow(tmp_path: Path) -> N
     assert evaluator.comps.origin["dynamics"].startswith("lnn_fd/1 ")
 
 
+def test_policy_variant_runs_the_cloned_policy_alone(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = make_store(tmp_path / "ckpt")
+    record = service.Evaluator(service.PlanConfig(variant=("policy",), checkpoints=root, seconds=0.1), "policy",
+                               LocalSource(root), trace=None).run()
+    assert record["components"]["warm_policy"] == "dreamer" and record["components"]["dynamics"] == "none"
+    assert record["steps"] == 5 and record["weights"] == "trained"
+    (tmp_path / "empty").mkdir()
+    assert service.main(["--variant", "policy", "--checkpoints", str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no dreamer checkpoint" in err[0]
+
+
 def test_missing_dynamics_checkpoint_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "ckpt").mkdir()
     assert service.main(["--variant", "lnn_diag", "--checkpoints", str(tmp_path / "ckpt")]) == 2
