@@ -79,12 +79,15 @@ def test_rollout_loss_training(archive: Path, tmp_path: Path, capsys) -> None:
 
 
 def test_learn_all_variants(archive: Path, tmp_path: Path) -> None:
-    paths = run(LearnConfig(archive=archive, all=True, checkpoints=tmp_path, steps=2, eval_every=1, hidden=16,
-                            batch_size=32, progress=False))
+    paths = run(LearnConfig(archive=archive, all=True, checkpoints=tmp_path, steps=2, dreamer_steps=3, eval_every=1,
+                            hidden=16, batch_size=32, progress=False))
     assert sorted(p.parent.name for p in paths) == sorted(
         ["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "estimator", "actuator", "dreamer"])
     for p in paths:
-        load_checkpoint(p).build()
+        ck = load_checkpoint(p)
+        ck.build()
+        steps = 3 if p.parent.name == "dreamer" else 2  # --dreamer-steps applies to the dreamer heads only
+        assert ck.manifest.samples == steps * 32 and ck.manifest.config["train"]["steps"] == steps
 
 
 @pytest.mark.parametrize(
