@@ -4,8 +4,10 @@ One process steps ``--envs`` robots with a policy, packs ``--batch`` control ste
 rows) per message and publishes them on ``loco/<run>/tx/<collector>`` with ``seq`` 0, 1, 2, ...
 (see :mod:`collectors.publisher`). It stops after ``--transitions`` rows or ``--seconds`` of wall
 time, or on SIGINT / SIGTERM, always flushing: the partial batch is published, then the stop event
-(with ``last_seq`` and totals), then it lingers ``--linger-s`` seconds so a recorder can still fetch
-missed batches from its cache. The last stdout line is a JSON summary of what it published.
+(with ``last_seq`` and totals), then it lingers until a recorder confirms it has the stop event and
+every batch (``loco/<run>/ack/<collector>``), at most ``--linger-s`` seconds, so a recorder can still
+fetch missed batches from its cache. The last stdout line is a JSON summary of what it published
+(``"acked"``: whether a recorder confirmed).
 
 Example::
 
@@ -68,7 +70,9 @@ class CollectConfig:
     heartbeat_s: float = 1.0
     """Period of heartbeat events (s)."""
     linger_s: float = 2.0
-    """After the stop event, keep the session (and the cache) up this long (s) for late recoveries."""
+    """After the stop event, keep the session (and the cache) up until a recorder confirms it has the
+    stop and every batch (``loco/<run>/ack/<collector>``), at most this long (s): what a recorder can
+    still recover after a late network cut. Without a recorder the collector waits all of it."""
     publish: Annotated[PublishConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PublishConfig)
     bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
 
@@ -128,6 +132,7 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
     session = open_session(cfg.bus)
     bus: CollectorBus | None = None
     reason = "done"
+    acked = False
     episodes = 0
     steps = 0
     t_start = time.perf_counter()
@@ -202,7 +207,7 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
             with contextlib.suppress(Exception):
                 bus.event("stop", {"last_seq": stats.last_seq, "transitions": stats.transitions, "reason": reason})
             if reason != "error":
-                stop.hard.wait(cfg.linger_s)
+                acked = bus.wait_acked(cfg.linger_s, stop.hard)
             bus.close()
         session.close()
     stats = bus.stats
@@ -218,6 +223,7 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
         "seconds": round(elapsed, 3),
         "transitions_per_s": round(stats.transitions / max(elapsed, 1e-9), 1),
         "reason": reason,
+        "acked": acked,
     }
 
 

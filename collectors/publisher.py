@@ -11,6 +11,8 @@
   another advanced publisher with its own cache and a miss heartbeat, so a late recorder also gets
   the stop event.
 * A liveliness token ``loco/<run>/alive/<collector>`` lives as long as the session.
+* A subscriber on ``loco/<run>/ack/<collector>`` takes the recorder's confirmation that it holds the stop
+  event and every batch (:meth:`CollectorBus.wait_acked`: a stopped collector lingers until then).
 * A queryable ``loco/<run>/replay/<collector>?first=A;last=B`` re-sends the batches with ``A <= seq <= B``
   still in a ring of the last ``cache_depth`` batches: the recorder's fallback for gaps that Zenoh's
   history and recovery did not fill (seen when a recorder restarts while routes are still settling).
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import json
 import queue
 import sys
 import threading
@@ -35,7 +38,7 @@ import numpy as np
 import zenoh
 from zenoh import ext
 
-from pipeline.bus import alive_key, ev_key, replay_key, tx_key
+from pipeline.bus import ack_key, alive_key, ev_key, replay_key, tx_key
 from schemas import FIELDS, BatchHeader, Event, SchemaError, build_batch, encode, encode_event
 
 ARROW_ENCODING = "application/vnd.apache.arrow.stream"
@@ -153,7 +156,13 @@ class CollectorBus:
         self._replayer = threading.Thread(target=self._replay_loop, name=f"replay-{collector_id}", daemon=True)
         self._replayer.start()
         self._queryable = session.declare_queryable(self._replay_key, self._queries.put)
-        self._queue: queue.Queue[dict[str, np.ndarray] | None] = queue.Queue(maxsize=max(1, cfg.queue_size))
+        self.acked_seq: int | None = None
+        """Highest ``last_seq`` a recorder confirmed (``loco/<run>/ack/<collector>``); None before any."""
+        self._acked = threading.Event()
+        self._ack_sub = session.declare_subscriber(ack_key(run_id, collector_id), self._on_ack)
+        # batches (column dicts) and encoded events, in submission order: only the publish thread puts
+        self._queue: queue.Queue[dict[str, np.ndarray] | bytes | None] = queue.Queue(maxsize=max(1, cfg.queue_size))
+        self._flushing = False
         self._thread = threading.Thread(target=self._publish_loop, name=f"publish-{collector_id}", daemon=True)
         self._thread.start()
         self._closed = False
@@ -165,11 +174,14 @@ class CollectorBus:
         Raises:
             RuntimeError: the publish thread failed earlier (its error is chained).
         """
+        self._enqueue(columns)
+
+    def _enqueue(self, item: dict[str, np.ndarray] | bytes) -> None:
         if self.error is not None:
             raise RuntimeError(f"publishing failed: {self.error}") from self.error
         while True:
             try:
-                self._queue.put(columns, timeout=0.5)
+                self._queue.put(item, timeout=0.5)
                 return
             except queue.Full:
                 if not self._thread.is_alive():
@@ -263,26 +275,71 @@ class CollectorBus:
 
     def _publish_loop(self) -> None:
         while True:
-            columns = self._queue.get()
-            if columns is None:
+            item = self._queue.get()
+            if item is None:
                 return
             try:
-                self._publish_one(columns)
+                if isinstance(item, bytes):
+                    self._ev.put(item)
+                else:
+                    self._publish_one(item)
             except BaseException as err:  # surface it in the sim thread, keep draining nothing
                 self.error = err
                 return
 
     def flush(self, timeout_s: float = 60.0) -> None:
         """Publish everything queued and stop the publish thread."""
-        if self._thread.is_alive():
+        if self._thread.is_alive() and not self._flushing:
+            self._flushing = True
             self._queue.put(None)
-            self._thread.join(timeout_s)
+        self._thread.join(timeout_s)
 
     # ------------------------------------------------------------------ events
     def event(self, kind: str, data: dict[str, Any] | None = None) -> None:
-        """Publish one event of ``kind`` (see :mod:`schemas.events`)."""
-        ev = Event(self.run_id, self.collector_id, kind, time.time_ns(), dict(data or {}))
-        self._ev.put(encode_event(ev))
+        """Publish one event of ``kind`` (see :mod:`schemas.events`).
+
+        While the publish thread runs, the event is queued behind the batches submitted before it and
+        put by that thread: only one thread ever waits in a ``BLOCK`` put. Measured (zenoh 1.10.2, netns
+        link cut): when the sim thread's event put and the publish thread's batch put both waited on a
+        dead link, the session sometimes came back with a transport that carried nothing and the
+        collector stayed cut off until its end. After :meth:`flush` (the stop event) it is put directly.
+        """
+        payload = encode_event(Event(self.run_id, self.collector_id, kind, time.time_ns(), dict(data or {})))
+        if self._thread.is_alive() and self.error is None and not self._flushing:
+            try:
+                self._enqueue(payload)
+                return
+            except RuntimeError:
+                pass  # the publish thread just died: put it from here
+        self._ev.put(payload)
+
+    # ------------------------------------------------------------------ recorder confirmation
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        try:
+            last_seq = int(json.loads(sample.payload.to_bytes())["last_seq"])
+        except (ValueError, KeyError, TypeError):
+            return  # not an ack: ignore
+        if self.acked_seq is None or last_seq > self.acked_seq:
+            self.acked_seq = last_seq
+        self._acked.set()
+
+    def wait_acked(self, timeout_s: float, cancel: threading.Event | None = None) -> bool:
+        """After the stop event: wait until a recorder confirmed the stop and every batch up to
+        ``stats.last_seq``, at most ``timeout_s`` (or until ``cancel`` is set). True if confirmed.
+
+        Meanwhile the session, the cache and the replay queryable stay up, so the recorder can still
+        fill its gaps (a link cut just before the end heals here, not after the collector is gone).
+        """
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            acked = self.acked_seq
+            if acked is not None and acked >= self.stats.last_seq:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0 or (cancel is not None and cancel.is_set()):
+                return False
+            self._acked.wait(min(left, 0.05))  # woken by an ack; re-checked either way
+            self._acked.clear()
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
@@ -292,6 +349,6 @@ class CollectorBus:
         self._closed = True
         self.flush()
         self._queries.put(None)
-        for entity in (self._token, self._queryable, self._tx, self._ev):
+        for entity in (self._token, self._ack_sub, self._queryable, self._tx, self._ev):
             with contextlib.suppress(Exception):  # already gone with a closed session
                 entity.undeclare()

@@ -16,15 +16,17 @@ Other defaults applied unless the file sets them: multicast scouting off, timest
 publisher caches), peers keep retrying their connect endpoints, a blocked ``BLOCK`` publisher waits
 up to 10 s (Zenoh: 5 s) before its link is closed, so a recorder's short stall (disk, load) slows
 collectors down instead of cutting them off (longer is not better: after a network cut, puts stay
-blocked that long on the dead link), and Zenoh's shared-memory transport is off: with it, publishers of multi-MB
-batches stalled until their link was closed whenever the recorder fell behind (reproduced with two
-advanced publishers and a slow subscriber; without it, none of 3 runs stalled and loopback TCP still
-carries ~0.5 GB/s).
+blocked that long on the dead link and keep it open past its lease, so a config file with a shorter
+lease gets twice the lease, see :func:`block_wait_before_close_us`), and Zenoh's shared-memory
+transport is off: with it, publishers of multi-MB batches stalled until their link was closed whenever
+the recorder fell behind (reproduced with two advanced publishers and a slow subscriber; without it,
+none of 3 runs stalled and loopback TCP still carries ~0.5 GB/s).
 
 Key expressions (DESIGN.md): ``loco/<run>/tx/<collector>`` transition batches,
 ``loco/<run>/ev/<collector>`` events, ``loco/<run>/alive/<collector>`` liveliness tokens,
 ``loco/ckpt/<variant>/<version>`` and ``loco/ckpt/<variant>/latest`` checkpoints; and
-``loco/<run>/replay/<collector>``, each collector's queryable for re-sending cached batches.
+``loco/<run>/replay/<collector>``, each collector's queryable for re-sending cached batches;
+``loco/<run>/ack/<collector>``, the recorder's "I have everything up to your stop" to a stopped collector.
 """
 
 from __future__ import annotations
@@ -50,7 +52,21 @@ LOCAL_ROUTER = f"tcp/{LOOPBACK}:{ROUTER_PORT}"
 """Where ``loco router`` listens by default and where peers connect by default."""
 EPHEMERAL_LISTEN = f"tcp/{LOOPBACK}:0"
 BLOCK_WAIT_BEFORE_CLOSE_US = 10_000_000
-"""How long a ``CongestionControl.BLOCK`` put may wait for queue space before Zenoh closes the link."""
+"""How long a ``CongestionControl.BLOCK`` put may wait for queue space before Zenoh closes the link
+(with Zenoh's default 10 s lease; a shorter lease shortens it, see :func:`block_wait_before_close_us`)."""
+BLOCK_WAIT_MIN_US = 1_000_000
+
+
+def block_wait_before_close_us(lease_ms: int) -> int:
+    """The BLOCK close-after for a session lease of ``lease_ms``: twice the lease, within 1..10 s.
+
+    Measured (zenoh 1.10.2, netns tests): a put blocked on a link that went dead keeps that transport
+    open until the close-after runs out, even after the lease expired: the session cannot reconnect
+    and the collector stays cut off for the whole close-after, not for the outage (a 3 s cut with the
+    1 s test lease and a 10 s close-after cost 10-20 s). So a deployment that shortens the lease to
+    notice cuts sooner gets a close-after to match; Zenoh's default lease (10 s) keeps 10 s.
+    """
+    return int(min(BLOCK_WAIT_BEFORE_CLOSE_US, max(BLOCK_WAIT_MIN_US, 2 * 1000 * int(lease_ms))))
 
 # Same character set as schemas.ID_PATTERN: safe in key expressions and file names.
 _CHUNK_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:+@=-]{0,127}")
@@ -147,8 +163,11 @@ def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh
     block_key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if not (from_file and _file_sets(conf, block_key)):
         # Zenoh closes a link whose BLOCK publisher waited 5 s for queue space; a recorder busy with a
-        # disk stall or a loaded machine should slow collectors down, not cut them off
-        conf.insert_json5(block_key, str(BLOCK_WAIT_BEFORE_CLOSE_US))
+        # disk stall or a loaded machine should slow collectors down, not cut them off. But a blocked put
+        # also keeps a dead link open past its lease (see block_wait_before_close_us): never wait much
+        # longer than the lease
+        lease_ms = int(json.loads(conf.get_json("transport/link/tx/lease")))
+        conf.insert_json5(block_key, str(block_wait_before_close_us(lease_ms)))
     if not (from_file and _file_sets(conf, "transport/shared_memory/enabled")):
         # measured here: with Zenoh's automatic shared-memory transport, BLOCK publishers of large
         # batches stall for good (until the link is closed) when the subscriber falls behind
@@ -212,6 +231,16 @@ def ckpt_key(variant: str, version: int | str = "latest") -> str:
     ):
         raise UserError(f"checkpoint version must be an int >= 0, 'latest' or '*', got {version!r}")
     return f"loco/ckpt/{_chunk(variant, 'variant')}/{version}"
+
+
+def ack_key(run: str, collector: str = "*") -> str:
+    """``loco/<run>/ack/<collector>``: the recorder's confirmation to a stopped collector.
+
+    JSON ``{"last_seq": N}``: this recorder holds the collector's stop event and every batch ``0..N``.
+    A stopped collector lingers (``loco collect --linger-s``, its cache still up) until it gets one with
+    ``N`` >= its own last seq.
+    """
+    return f"loco/{_chunk(run, 'run id')}/ack/{_chunk(collector, 'collector id')}"
 
 
 def collector_of(key: str) -> str:

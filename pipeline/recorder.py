@@ -41,6 +41,13 @@ collectors have sent stop (or have been lost for ``--lost-grace-s``) and no stop
 missing batches (waiting at most ``--stop-grace-s`` for late ones); and after a write error (disk
 full: exit code 1, ``"exit": "write_error"``). The last stdout line is a JSON summary.
 
+Confirmation: to a collector that sent stop and whose batches ``0..last_seq`` are all here, the recorder
+puts ``loco/<run>/ack/<collector>`` (every 0.5 s while its token is up). A stopped collector keeps its
+session, cache and replay queryable up until it gets one (at most ``loco collect --linger-s``), so gaps
+that are still open at the stop (a link cut near the end) can be filled; with
+``--until-collectors-stop`` the recorder, once done, waits up to ``--ack-wait-s`` for the confirmed
+collectors to leave.
+
 Example::
 
     loco record --run-id demo --out runs --until-collectors-stop 3
@@ -67,7 +74,7 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from pipeline.archive.errors import ArchiveWriteError
-from pipeline.bus import BusConfig, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
+from pipeline.bus import BusConfig, ack_key, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from schemas import ID_PATTERN, CollectorAccount, RunManifest, SchemaError, decode, decode_event
@@ -112,6 +119,9 @@ class RecordConfig:
     without its liveliness token (a collector cut off by a network partition comes back)."""
     stop_grace_s: float = 10.0
     """With --until-collectors-stop: how long to wait for missing batches after the last stop (s)."""
+    ack_wait_s: float = 2.0
+    """With --until-collectors-stop, once done: keep confirming (``loco/<run>/ack/<collector>``) to the
+    stopped collectors until they have left (liveliness token gone), at most this long (s)."""
     seconds: float | None = None
     """Exit after this long (s)."""
     attach_mjcf: bool = True
@@ -200,6 +210,8 @@ class _Collector:
     lost_since: float | None = None
     replay_at: float = 0.0
     replayed: int = 0
+    ack_at: float = 0.0
+    acks: int = 0
 
     @property
     def last_seq(self) -> int:
@@ -310,9 +322,10 @@ class Recorder:
             raise UserError(f"--run-id {cfg.run_id!r} must match {ID_PATTERN.pattern}")
         if cfg.history < 0 or cfg.queue_size < 1 or cfg.flush_s <= 0 or cfg.manifest_s <= 0:
             raise UserError("--history must be >= 0, --queue-size >= 1, --flush-s and --manifest-s > 0")
-        if cfg.recovery_period_s <= 0 or cfg.replay_after_s <= 0 or cfg.write_queue < 1 or cfg.lost_grace_s < 0:
+        if (cfg.recovery_period_s <= 0 or cfg.replay_after_s <= 0 or cfg.write_queue < 1 or cfg.lost_grace_s < 0
+                or cfg.ack_wait_s < 0):
             raise UserError("--recovery-period-s, --replay-after-s must be > 0, --write-queue >= 1, "
-                            "--lost-grace-s >= 0")
+                            "--lost-grace-s and --ack-wait-s >= 0")
         if cfg.until_collectors_stop is not None and cfg.until_collectors_stop < 1:
             raise UserError("--until-collectors-stop must be >= 1")
         self.cfg = cfg
@@ -331,7 +344,7 @@ class Recorder:
         self._last_report = 0.0
         self._suppressed = 0
         self._items = _Items(cfg.queue_size)
-        self._replays: queue.Queue[tuple[str, str] | None] = queue.Queue()
+        self._replays: queue.Queue[tuple[str, str, Any] | None] = queue.Queue()  # ("get"|"put", key, arg)
         self.subscribed_ns = _FAR
         self.exit_reason = "signal"
         self.manifest_error: OSError | None = None
@@ -542,11 +555,30 @@ class Recorder:
             state.replay_at = now + self.cfg.replay_after_s
             first, last = gaps[0][0], min(gaps[0][1], gaps[0][0] + 1023)
             selector = f"{replay_key(self.cfg.run_id, collector_id)}?first={first};last={last}"
-            self._replays.put((selector, tx_key(self.cfg.run_id, collector_id)))
+            self._replays.put(("get", selector, tx_key(self.cfg.run_id, collector_id)))
             state.replayed += 1
 
+    def _complete(self, state: _Collector) -> bool:
+        """The collector sent stop and every batch up to its last seq is here."""
+        return state.stopped and not state.seen.gaps(state.last_seq)
+
+    def _send_acks(self, now: float, force: bool = False) -> None:
+        """Confirm to each complete stopped collector that it may go (``loco/<run>/ack/<collector>``).
+
+        Repeated every 0.5 s (it is a best-effort put): the collector lingers, its cache and replay
+        queryable still up, until one arrives or its ``--linger-s`` runs out.
+        """
+        for collector_id, state in self.collectors.items():
+            if not self._complete(state) or not state.alive or (now < state.ack_at and not force):
+                continue
+            state.ack_at = now + 0.5
+            state.acks += 1
+            payload = json.dumps({"last_seq": state.last_seq}).encode()
+            self._replays.put(("put", ack_key(self.cfg.run_id, collector_id), payload))
+
     def _replay_loop(self, session: Any) -> None:
-        """Send the replay queries queued by :meth:`_request_replays`; replies join the item queue."""
+        """Send the replay queries queued by :meth:`_request_replays` (replies join the item queue) and
+        the acks queued by :meth:`_send_acks` (``CongestionControl.DROP``: this thread never blocks)."""
         import zenoh
 
         put = self._items.put
@@ -554,7 +586,14 @@ class Recorder:
             request = self._replays.get()
             if request is None:
                 return
-            selector, key = request
+            verb, selector, arg = request
+            if verb == "put":
+                try:
+                    session.put(selector, arg, congestion_control=zenoh.CongestionControl.DROP)
+                except Exception as err:
+                    put(("note", f"ack on {selector} failed: {err}"))
+                continue
+            key = arg
 
             def on_reply(reply: Any, key: str = key) -> None:
                 sample = reply.ok
@@ -635,7 +674,7 @@ class Recorder:
         if len(finished) < n:
             since[0] = None
             return False
-        complete = all(not s.seen.gaps(s.last_seq) for s in self.collectors.values() if s.stopped)
+        complete = all(self._complete(s) for s in self.collectors.values() if s.stopped)
         if complete:
             self.exit_reason = "collectors_stopped"
             return True
@@ -687,6 +726,7 @@ class Recorder:
         started = time.perf_counter()
         deadline = None if cfg.seconds is None else time.monotonic() + cfg.seconds
         grace: list[float | None] = [None]
+        leave_by: float | None = None  # once --until-collectors-stop is met: until the acked have left
         try:
             self.subscribed_ns = time.time_ns()
             history = ext.HistoryConfig(detect_late_publishers=True, max_samples=max(cfg.history, 1))
@@ -749,8 +789,15 @@ class Recorder:
                     break
                 if now >= next_replay:
                     self._request_replays(now)
+                    self._send_acks(now)
                     next_replay = now + 0.25
-                if self._done_waiting(grace):
+                if leave_by is None and self._done_waiting(grace):
+                    if self.exit_reason != "collectors_stopped" or cfg.ack_wait_s <= 0:
+                        break
+                    leave_by = now + cfg.ack_wait_s
+                    self._send_acks(now, force=True)
+                if leave_by is not None and (now >= leave_by or not any(
+                        s.alive for s in self.collectors.values() if self._complete(s))):
                     break
         finally:
             items.closing.set()
@@ -805,6 +852,7 @@ class Recorder:
             "restored_batches": self.restored_batches,
             "zenoh_missed": self.zenoh_missed,
             "replay_queries": sum(s.replayed for s in self.collectors.values()),
+            "acks": sum(s.acks for s in self.collectors.values()),
             "seconds": round(seconds, 3),
             "write_span_s": round(span, 3),
             "batches_written": self.batches_written,

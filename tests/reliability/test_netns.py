@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -43,7 +42,7 @@ def hosts(procs: Procs) -> Iterator[Hosts]:  # after procs: processes die before
 
 def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, seconds: float,
            history: int = 1024, stop: tuple[str, ...] = ("--until-collectors-stop", "2"), mode: str | None = None,
-           ) -> tuple:
+           linger: float = 4.0) -> tuple:
     cfg = str(write_lease_config(tmp / "lease.json5", LEASE_MS))
     zc = ("--zenoh-config", cfg)
     r_col, r_rec = hosts.router_ip(hosts.collectors), hosts.router_ip(hosts.recorder)
@@ -58,7 +57,7 @@ def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, secon
     wait_for(recorder.json_lines, 30, "the recorder to subscribe")
     collectors = [
         start_in(procs, hosts.collectors, f"c{i}", "collect", "--run-id", run, "--collector-id", f"c{i}",
-                 "--envs", "2", "--batch", "10", "--policy", "scripted", "--linger-s", "4", "--seed", str(i),
+                 "--envs", "2", "--batch", "10", "--policy", "scripted", "--linger-s", str(linger), "--seed", str(i),
                  "--seconds", str(seconds), "--cache-depth", str(cache), *zc, "--mode", mode or MODE,
                  "--connect", f"tcp/{r_col}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.collectors)}:0")
         for i in range(2)
@@ -107,27 +106,35 @@ def test_peers_on_separate_hosts_get_data_through_the_router(procs: Procs, hosts
     wait_for(lambda: _received(run_dir, 1), 25, "any batch through the router in peer mode")
 
 
-@pytest.mark.slow  # flaky: in 1 of 4 runs batches published during the cut were lost (c0 seq 24..33)
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(120)
 def test_three_second_link_cut_until_collectors_stop(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
-    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2", cache=4096, seconds=14)
+    """Promise 2 with --until-collectors-stop (and F2): both sessions are cut for 3 s (3 leases) and
+    reconnect, the recording does not end during the partition, and it ends only once both collectors
+    sent stop and every batch is on disk: zero loss by exact count."""
+    t0 = time.monotonic()
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns2", cache=4096, seconds=14, linger=20)
     wait_for(lambda: _received(run_dir, 10), 40, "batches from both collectors")
     hosts.link(up=False)
     time.sleep(3.0)
+    assert recorder.popen.poll() is None, f"the recorder exited during the partition: {recorder.last_json()}"
     hosts.link(up=True)
-    try:
-        recorder.popen.wait(10)
-        pytest.fail(f"the recorder exited during the partition: {recorder.last_json()}")
-    except subprocess.TimeoutExpired:
-        pass  # still recording: go on and count
     for proc in collectors:
         assert proc.wait(90) == 0, proc.stderr
     assert recorder.wait(60) == 0, recorder.stderr
-    _check_zero_loss(collectors, run_dir)
+    summary = recorder.last_json()
+    # ended by the stop events of both, not by a collector lost in the partition (F2)
+    assert summary["exit"] == "collectors_stopped" and summary["stopped"] == ["c0", "c1"] and summary["lost"] == []
+    manifest = read_manifest(run_dir)
+    assert manifest is not None
+    for proc in collectors:  # the cut did close both sessions, and both came back
+        assert any(e.startswith(f"collector {proc.name} lost") for e in manifest.errors), manifest.errors
+        assert any(e.startswith(f"collector {proc.name} is back") for e in manifest.errors), manifest.errors
+        assert proc.last_json()["acked"], f"{proc.name} left without the recorder's confirmation"
+    figures = _check_zero_loss(collectors, run_dir)
+    print("netns 3s cut until-stop", figures, "took", round(time.monotonic() - t0, 1), "s")
 
 
-@pytest.mark.slow  # ~70 s: the collectors' BLOCK puts stall on the dead link (see RELIABILITY.md)
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(120)  # ~12 s (was ~70 s while a blocked put kept the dead link for 60 s: RELIABILITY.md F4)
 def test_three_second_link_cut_is_healed_with_zero_loss(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
     """The recorder runs for a fixed time (the --until-collectors-stop variant is the test above)."""
     t0 = time.monotonic()
@@ -154,8 +161,7 @@ def test_three_second_link_cut_is_healed_with_zero_loss(procs: Procs, hosts: Hos
     print("netns 3s cut", figures, "collectors ended after", round(ended, 1), "s")
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(120)
 def test_outage_longer_than_the_cache_is_reported_exactly(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
     recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns3", cache=4, seconds=8, history=4,
                                            stop=("--seconds", "100", "--stop-grace-s", "2"))

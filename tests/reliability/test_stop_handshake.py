@@ -1,0 +1,93 @@
+"""The stop handshake in-process: the recorder confirms (``loco/<run>/ack/<collector>``) only a stopped
+collector whose batches 0..last_seq are all there; a collector's linger ends on such a confirmation and
+not on a smaller one. The multi-host run of the same (a link cut, then the handshake) is
+``test_netns.py::test_three_second_link_cut_until_collectors_stop``."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+from pipeline.bus import BusConfig, ack_key, block_wait_before_close_us, build_config, open_session
+
+
+def _acks(recorder) -> list[tuple[str, int]]:
+    out = []
+    while not recorder._replays.empty():
+        verb, key, payload = recorder._replays.get_nowait()
+        assert verb == "put"
+        out.append((key, json.loads(payload)["last_seq"]))
+    return out
+
+
+def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> None:
+    from pipeline.recorder import RecordConfig, Recorder
+
+    recorder = Recorder(RecordConfig(run_id="h", out=tmp_path, until_collectors_stop=2))
+    for cid in ("c0", "c1", "c2"):
+        recorder._on_alive(f"loco/h/alive/{cid}", True)
+    c0, c1, c2 = (recorder.collectors[c] for c in ("c0", "c1", "c2"))
+    for seq in (0, 1, 2):
+        c0.seen.add(seq)
+    for seq in (0, 2):  # seq 1 missing
+        c1.seen.add(seq)
+    c2.seen.add(0)
+    c0.stopped = c1.stopped = True
+    c0.stop_last_seq = c1.stop_last_seq = 2
+    now = time.monotonic()
+    recorder._send_acks(now)
+    assert _acks(recorder) == [(ack_key("h", "c0"), 2)]  # c1 has a gap, c2 has not stopped
+    recorder._send_acks(now + 0.1)
+    assert _acks(recorder) == []  # repeated every 0.5 s, not every tick
+    c1.seen.add(1)
+    recorder._send_acks(now + 0.6)
+    assert _acks(recorder) == [(ack_key("h", "c0"), 2), (ack_key("h", "c1"), 2)]
+    recorder._on_alive("loco/h/alive/c0", False)  # gone: nobody to confirm to
+    recorder._send_acks(now + 1.2, force=True)
+    assert _acks(recorder) == [(ack_key("h", "c1"), 2)]
+    assert recorder._done_waiting([None]) and recorder.exit_reason == "collectors_stopped"
+
+
+def test_collector_linger_ends_on_a_confirmation_of_its_last_seq() -> None:
+    from collectors.publisher import CollectorBus
+
+    session = open_session(BusConfig(mode="peer", connect=(), listen=()))
+    try:
+        bus = CollectorBus(session, "h", "c0", 42, "scripted", ("r",))
+        bus.stats.last_seq = 7
+        t0 = time.monotonic()
+        assert not bus.wait_acked(0.2) and time.monotonic() - t0 >= 0.2  # nobody confirms: the full linger
+
+        def ack(last_seq: int | str) -> SimpleNamespace:
+            payload = last_seq.encode() if isinstance(last_seq, str) else json.dumps({"last_seq": last_seq}).encode()
+            return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload))
+
+        bus._on_ack(ack("not json"))
+        bus._on_ack(ack(6))  # the recorder still misses seq 7
+        assert bus.acked_seq == 6 and not bus.wait_acked(0.1)
+        threading.Timer(0.2, bus._on_ack, args=(ack(7),)).start()
+        t0 = time.monotonic()
+        assert bus.wait_acked(5.0) and time.monotonic() - t0 < 2.0
+        cancel = threading.Event()
+        cancel.set()
+        bus.stats.last_seq = 9
+        assert not bus.wait_acked(5.0, cancel)  # a second Ctrl-C cuts the linger short
+        bus.close()
+    finally:
+        session.close()
+
+
+def test_block_close_after_follows_a_short_lease(tmp_path: Path) -> None:
+    key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    assert block_wait_before_close_us(10_000) == 10_000_000  # Zenoh's default lease: 10 s as before
+    assert block_wait_before_close_us(1_000) == 2_000_000
+    assert block_wait_before_close_us(100) == 1_000_000 and block_wait_before_close_us(60_000) == 10_000_000
+    path = tmp_path / "lease.json5"
+    path.write_text("{ transport: { link: { tx: { lease: 1000 } } } }")
+    assert json.loads(build_config(BusConfig(zenoh_config=path)).get_json(key)) == 2_000_000
+    path.write_text("{ transport: { link: { tx: { lease: 1000, queue: { congestion_control: "
+                    "{ block: { wait_before_close: 3000000 } } } } } } }")
+    assert json.loads(build_config(BusConfig(zenoh_config=path)).get_json(key)) == 3_000_000  # the file wins
