@@ -5,6 +5,7 @@ Every process (router, collector, recorder, learners' checkpoint service) opens 
 ``Annotated[BusConfig, tyro.conf.OmitArgPrefixes]`` so they all accept the same flags::
 
     --mode peer|client|router   --connect EP [EP ...]   --listen EP [EP ...]   --zenoh-config FILE
+    --region NAME   --south-regions NAME [NAME ...]
 
 Defaults keep everything on loopback: peers listen on ``tcp/127.0.0.1:0`` (an ephemeral port, so
 gossip can hand out direct links between processes on this host) and connect to the router at
@@ -21,6 +22,15 @@ lease gets twice the lease, see :func:`block_wait_before_close_us`), and Zenoh's
 transport is off: with it, publishers of multi-MB batches stalled until their link was closed whenever
 the recorder fell behind (reproduced with two advanced publishers and a slow subscriber; without it,
 none of 3 runs stalled and loopback TCP still carries ~0.5 GB/s).
+
+Several hosts in peer mode need regions (Zenoh >= 1.9 removed the router's "peers failover
+brokering"): a router puts every peer that connects to it into one south region and never forwards
+between two peers of one region, because it takes them to reach each other directly. Peers on hosts
+that reach each other only through the router (or that listen on loopback, as ours do by default)
+therefore got nothing at all (RELIABILITY.md F1). ``--region NAME`` gives a process its Zenoh
+``region_name`` (the same name for the processes of one host), and the router's ``--south-regions
+NAME ...`` gives it one south region per name (``gateway/south``), between which it forwards; peers
+and clients with no listed region share one more, catch-all region. Clients need none of this.
 
 Key expressions (DESIGN.md): ``loco/<run>/tx/<collector>`` transition batches,
 ``loco/<run>/ev/<collector>`` events, ``loco/<run>/alive/<collector>`` liveliness tokens,
@@ -71,6 +81,7 @@ def block_wait_before_close_us(lease_ms: int) -> int:
 # Same character set as schemas.ID_PATTERN: safe in key expressions and file names.
 _CHUNK_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:+@=-]{0,127}")
 _ENDPOINT_RE = re.compile(r"[a-z0-9]+/\S+")
+_REGION_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:+@=-]{0,127}")
 
 
 @dataclass(frozen=True)
@@ -87,6 +98,15 @@ class BusConfig:
     ``tcp/127.0.0.1:0``; ``loco router``: ``tcp/127.0.0.1:7447``). Give none (``--listen``) to not listen."""
     zenoh_config: Path | None = None
     """A Zenoh JSON5 config file loaded first (TLS, user/password, ACL, tuning); flags override it."""
+    region: str | None = None
+    """This process's Zenoh region name (``region_name``): the same name for all processes of one host,
+    listed in the router's ``--south-regions``, so that peers on several hosts get their data through
+    the router; unset: the file's, else none."""
+    south_regions: tuple[str, ...] | None = None
+    """Routers only: one south region per name (``gateway/south``, matched on the peers' ``--region``);
+    the router forwards between regions, never within one (its peers must reach each other directly).
+    Peers and clients without a listed region share one more, catch-all region. Unset or empty: the
+    file's, else Zenoh's automatic single region for all peers."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +134,23 @@ def _file_sets(conf: zenoh.Config, key: str) -> bool:
     import zenoh
 
     return conf.get_json(key) != zenoh.Config().get_json(key)
+
+
+def _check_region(name: str, flag: str) -> str:
+    if not isinstance(name, str) or not _REGION_RE.fullmatch(name):
+        raise UserError(f"{flag} {name!r} must match {_REGION_RE.pattern}")
+    return name
+
+
+def south_regions_gateway(names: list[str]) -> dict[str, object]:
+    """A router's Zenoh ``gateway`` with one south region per name, then one for everyone else.
+
+    A peer whose ``region_name`` is ``names[i]`` lands in south region ``i``; the last region takes
+    the remaining peers and clients (Zenoh refuses a peer or client that matches no south region of
+    a router); routers match none and stay north (the router mesh).
+    """
+    named = [{"filters": [{"region_names": [name]}]} for name in dict.fromkeys(names)]
+    return {"south": [*named, {"filters": [{"modes": ["peer", "client"]}]}]}
 
 
 def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh.Config:
@@ -155,6 +192,13 @@ def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh
     listen = resolve("listen/endpoints", bus.listen, defaults.listen)
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps(_check_endpoints(tuple(listen), "--listen")))
+    if bus.region is not None:
+        conf.insert_json5("region_name", json.dumps(_check_region(bus.region, "--region")))
+    if bus.south_regions:
+        if effective_mode != "router":
+            raise UserError(f"--south-regions is for routers, not for --mode {effective_mode}")
+        conf.insert_json5("gateway", json.dumps(south_regions_gateway(
+            [_check_region(name, "--south-regions") for name in bus.south_regions])))
     if not (from_file and _file_sets(conf, "scouting/multicast/enabled")):
         conf.insert_json5("scouting/multicast/enabled", "false")
     if effective_mode != "client" and not (from_file and _file_sets(conf, "connect/exit_on_failure")):

@@ -88,6 +88,21 @@ def test_bad_inputs_are_user_errors(tmp_path: Path) -> None:
         build_config(BusConfig(connect=("127.0.0.1:7447",)))
 
 
+def test_regions_for_peers_on_several_hosts() -> None:
+    conf = build_config(BusConfig(region="host-a"))
+    assert get(conf, "region_name") == "host-a"
+    router = build_config(BusConfig(south_regions=("host-a", "host-b", "host-a")), ROUTER_DEFAULTS)
+    south = [[{k: v for k, v in f.items() if v} for f in r["filters"]] for r in get(router, "gateway")["south"]]
+    assert south == [[{"region_names": ["host-a"]}], [{"region_names": ["host-b"]}],
+                     [{"modes": ["peer", "client"]}]]  # duplicates once, then the catch-all
+    with pytest.raises(UserError, match="for routers"):
+        build_config(BusConfig(south_regions=("host-a",)))
+    with pytest.raises(UserError, match="--region"):
+        build_config(BusConfig(region="bad name"))
+    with pytest.raises(UserError, match="--south-regions"):
+        build_config(BusConfig(south_regions=("a/b",)), ROUTER_DEFAULTS)
+
+
 def test_key_expressions() -> None:
     assert tx_key("run-1", "c0") == "loco/run-1/tx/c0"
     assert tx_key("run-1") == "loco/run-1/tx/*"

@@ -19,7 +19,11 @@ WHY = netns_unavailable()
 pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces unavailable: {WHY}")
 PORT = 7447
 LEASE_MS = 1000
-MODE = "client"  # peers behind a router on unroutable subnets got no data at all (see RELIABILITY.md)
+MODE = "client"
+# peer mode across hosts needs a region per host (RELIABILITY.md F1): without, the router sees all
+# peers in one region, takes them to reach each other directly and forwards nothing between them
+REGIONS = {"router": ("--south-regions", "rec", "col"), "recorder": ("--region", "rec"),
+           "collectors": ("--region", "col")}
 _counter = [0]
 
 
@@ -45,20 +49,22 @@ def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, secon
            linger: float = 4.0) -> tuple:
     cfg = str(write_lease_config(tmp / "lease.json5", LEASE_MS))
     zc = ("--zenoh-config", cfg)
+    mode = mode or MODE
+    region = REGIONS if mode == "peer" else {"router": (), "recorder": (), "collectors": ()}
     r_col, r_rec = hosts.router_ip(hosts.collectors), hosts.router_ip(hosts.recorder)
-    router = start_in(procs, hosts.router, "router", "router", *zc, "--listen", f"tcp/{r_col}:{PORT}",
-                      f"tcp/{r_rec}:{PORT}")
+    router = start_in(procs, hosts.router, "router", "router", *zc, *region["router"],
+                      "--listen", f"tcp/{r_col}:{PORT}", f"tcp/{r_rec}:{PORT}")
     wait_for(lambda: router.json_lines() or router.popen.poll() is not None, 30, "the router")
     assert router.popen.poll() is None, router.stderr
     out = tmp / "runs"
     recorder = start_in(procs, hosts.recorder, "recorder", "record", "--run-id", run, "--out", str(out),
-                        "--no-attach-mjcf", *stop, "--history", str(history), *zc, "--mode", mode or MODE,
+                        "--no-attach-mjcf", *stop, "--history", str(history), *zc, "--mode", mode, *region["recorder"],
                         "--connect", f"tcp/{r_rec}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.recorder)}:0")
     wait_for(recorder.json_lines, 30, "the recorder to subscribe")
     collectors = [
         start_in(procs, hosts.collectors, f"c{i}", "collect", "--run-id", run, "--collector-id", f"c{i}",
                  "--envs", "2", "--batch", "10", "--policy", "scripted", "--linger-s", str(linger), "--seed", str(i),
-                 "--seconds", str(seconds), "--cache-depth", str(cache), *zc, "--mode", mode or MODE,
+                 "--seconds", str(seconds), "--cache-depth", str(cache), *zc, "--mode", mode, *region["collectors"],
                  "--connect", f"tcp/{r_col}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.collectors)}:0")
         for i in range(2)
     ]
@@ -87,23 +93,17 @@ def _check_zero_loss(collectors, run_dir: Path) -> dict:
 
 
 @pytest.mark.timeout(120)
-def test_three_hosts_all_data_arrives(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
-    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns1", cache=256, seconds=6)
+@pytest.mark.parametrize("mode", ["client", "peer"])
+def test_three_hosts_all_data_arrives(procs: Procs, hosts: Hosts, tmp_path: Path, mode: str) -> None:
+    """Promise 1; in peer mode with a region per host (``--region``, router ``--south-regions``): F1."""
+    t0 = time.monotonic()
+    recorder, collectors, run_dir = _start(procs, hosts, tmp_path, f"ns1{mode[0]}", cache=256, seconds=6, mode=mode)
     for proc in collectors:
         assert proc.wait(60) == 0, proc.stderr
     assert recorder.wait(40) == 0, recorder.stderr
     assert recorder.last_json()["missing"] == 0
     figures = _check_zero_loss(collectors, run_dir)
-    print("netns all-data", figures)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "bus limitation (zenoh 1.10.2, pipeline/bus.py default mode peer): peers on hosts that reach each other only "
-    "through the router get no data at all; the router does not forward between peers (clients work)"))
-@pytest.mark.timeout(90)
-def test_peers_on_separate_hosts_get_data_through_the_router(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
-    _, _, run_dir = _start(procs, hosts, tmp_path, "nsp", cache=256, seconds=20, mode="peer")
-    wait_for(lambda: _received(run_dir, 1), 25, "any batch through the router in peer mode")
+    print("netns all-data", mode, figures, "took", round(time.monotonic() - t0, 1), "s")
 
 
 @pytest.mark.timeout(120)
