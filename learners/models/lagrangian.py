@@ -32,11 +32,23 @@ How the derivatives are computed (no Hessians, no ``torch.func``): the trunk is
 
 Every step is a plain differentiable torch op, so the losses train by ordinary autograd and
 inference needs no autograd at all (run it under ``torch.no_grad()``).
+
+Under ``no_grad`` / ``inference_mode``, on CPU and for batches of at least ``INFERENCE_PATH_MIN_BATCH``,
+:meth:`LagrangianDynamics.forward_dynamics` and ``step`` take an inference path with the same
+math and a layout built for speed (see ``_bias_force_t``): the heads write L and Ldot batch-last,
+packed column by column; the row/column sums of the kinetic terms are ``index_add_`` reductions;
+``M = L L^T + eps*I`` is formed, Cholesky-factorised and solved in one vectorised right-looking
+pass over the batch (batched LAPACK pays a per-matrix overhead that dominates for 18 x 18); and
+the batch-sized intermediates live in per-thread work buffers reused across calls (fresh multi-MB
+temporaries page-fault on every call). Results agree with the differentiable path to round-off
+(``tests/learners/test_lagrangian.py``).
 """
 
 from __future__ import annotations
 
 import itertools
+import threading
+import weakref
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -44,9 +56,16 @@ import torch
 from torch import Tensor, nn
 
 from learners.models.base import DynamicsBatch, DynamicsModel
-from learners.models.mlp import MLP, activate_with_grad, check_activation
+from learners.models.mlp import MLP, activate, activate_with_grad, check_activation
 
 Solve = Literal["cholesky", "eig"]
+#: per-model, per-thread work buffers of the no-autograd inference path (see ``LagrangianDynamics._work``)
+_WORKSPACES: weakref.WeakKeyDictionary[nn.Module, threading.local] = weakref.WeakKeyDictionary()
+#: most bytes of work buffers kept per model and thread (batch 4096 in float32 needs ~35 MiB)
+WORK_CACHE_BYTES = 128 * 2**20
+#: smallest batch that takes the inference path: below it the extra per-op overhead of the
+#: vectorised Cholesky loop costs more than batched LAPACK's per-matrix overhead (CPU, 18 x 18)
+INFERENCE_PATH_MIN_BATCH = 256
 FORCE_INPUTS: tuple[str, ...] = ("q", "qd", "u")
 
 
@@ -132,6 +151,13 @@ def tril_indices(n: int) -> tuple[Tensor, Tensor]:
     return torch.cat([diag, r]), torch.cat([diag, c])
 
 
+def column_major_tril(n: int) -> tuple[Tensor, Tensor]:
+    """Row/column indices of the lower triangle packed column by column (column j: rows j..n-1,
+    the diagonal first), the layout of the inference path. Each Shape (n(n+1)/2,)."""
+    c, r = torch.triu_indices(n, n)  # (c, r) row-major over the upper triangle = (r, c) by columns
+    return r, c
+
+
 class _Net(NamedTuple):
     """Trunk/head outputs at q (internal).
 
@@ -192,6 +218,18 @@ class LagrangianDynamics(DynamicsModel):
         sel[1, torch.arange(self.n_tril), cols] = 1.0
         self.register_buffer("sel_rows", sel[0].clone(), persistent=False)
         self.register_buffer("sel_cols", sel[1].clone(), persistent=False)
+        # column-major packing of the inference path (batch-last, see _bias_force_t): column j of L
+        # (rows j..n-1, diagonal first) is the contiguous block [cm_offsets[j], cm_offsets[j] + n - j)
+        cm_r, cm_c = column_major_tril(n)
+        self.cm_offsets: tuple[int, ...] = tuple(j * n - j * (j - 1) // 2 for j in range(n))
+        # head row of each column-major entry, then the V row: Shape (n_tril + 1,)
+        cm_perm = torch.cat([dense_src[cm_r * n + cm_c], torch.tensor([self.n_tril])])
+        self.register_buffer("cm_perm", cm_perm, persistent=False)
+        self.register_buffer("cm_rows", cm_r, persistent=False)
+        self.register_buffer("cm_cols", cm_c, persistent=False)
+        self.register_buffer("cm_diag", torch.tensor(self.cm_offsets, dtype=torch.long), persistent=False)
+        # dense (row-major n x n) position of every column-major entry
+        self.register_buffer("cm_dense_pos", cm_r * n + cm_c, persistent=False)
 
         # normalisation buffers (set_normalization); the loss scales are per dimension
         self.register_buffer("q_in_mean", torch.zeros(m))
@@ -352,6 +390,240 @@ class LagrangianDynamics(DynamicsModel):
                 parts.append(q.new_zeros(q.shape[0], self.n_u) if u is None else u)
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
+    # ------------------------------------------------------------------ inference path (no autograd)
+    # Same math as _terms / solve_mass, laid out for speed when no graph is recorded:
+    # * the trunk runs batch-first; the heads write batch-last (Shape (n_tril, batch), rows in
+    #   column-major packed order, so column j of L is a contiguous block of rows);
+    # * the Cholesky factorisation and both triangular solves run vectorised over the batch in that
+    #   layout (batched LAPACK pays a per-matrix overhead that dominates for 18 x 18 matrices);
+    # * every batch-sized intermediate lives in a per-thread work buffer reused across calls
+    #   (fresh multi-MB temporaries cost page faults on every call).
+    @staticmethod
+    def _inference_path(q: Tensor) -> bool:
+        """Whether forward dynamics at ``q`` Shape (batch, n_q) take the inference path: no grad
+        mode (nothing to differentiate), a CPU tensor (what it was measured and tuned on; the
+        ``index_add_`` sums are not deterministic on CUDA) and a batch of at least
+        ``INFERENCE_PATH_MIN_BATCH``."""
+        return not torch.is_grad_enabled() and q.device.type == "cpu" and q.shape[0] >= INFERENCE_PATH_MIN_BATCH
+
+    def _work(self, name: str, shape: tuple[int, ...], like: Tensor, zero: bool = False) -> Tensor:
+        """Work buffer ``name`` of the calling thread: Shape ``shape``, dtype and device of
+        ``like``; uninitialised, or zero-filled when first made if ``zero``. Reused by later calls
+        with the same shape (up to ``WORK_CACHE_BYTES`` per model and thread, beyond that a fresh
+        tensor that is not kept)."""
+        local = _WORKSPACES.get(self)
+        if local is None:
+            local = _WORKSPACES.setdefault(self, threading.local())
+        bufs: dict[str, Tensor] | None = getattr(local, "bufs", None)
+        if bufs is None:
+            bufs = local.bufs = {}
+        t = bufs.get(name)
+        if (
+            t is not None
+            and t.shape == shape
+            and t.dtype == like.dtype
+            and t.device == like.device
+            and (torch.is_inference_mode_enabled() or not t.is_inference())
+        ):
+            return t
+        bufs.pop(name, None)
+        t = (torch.zeros if zero else torch.empty)(shape, dtype=like.dtype, device=like.device)
+        if t.nbytes + sum(b.nbytes for b in bufs.values()) <= WORK_CACHE_BYTES:
+            bufs[name] = t
+        return t
+
+    def free_inference_buffers(self) -> None:
+        """Drop the work buffers of the no-autograd inference path (all threads)."""
+        _WORKSPACES.pop(self, None)
+
+    def _activate_into(self, a: Tensor, d_out: Tensor) -> tuple[Tensor, Tensor]:
+        """Trunk activation in place on ``a`` and its derivative (written to ``d_out`` for tanh).
+        Both Shape (batch, width)."""
+        if self.activation == "tanh":
+            y = a.tanh_()
+            return y, torch.addcmul(y.new_ones(()), y, y, value=-1.0, out=d_out)
+        return activate_with_grad(a, self.activation)
+
+    def _bias_force_t(self, q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor]:
+        """Inference-only ``L`` and ``c + g``, batch-last (results live in work buffers).
+
+        Args:
+            q: Shape (batch, n_q).
+            qd: Shape (batch, n_q).
+
+        Returns:
+            ``P``: Shape (n_tril, batch), L packed column by column (:func:`column_major_tril`);
+            ``bias``: Shape (n_q, batch), ``c + g = Mdot qd - d/dq (T - V)``.
+        """
+        n, nt, B = self.n_q, self.n_tril, q.shape[0]
+        W1, b1 = self._first_layer()
+        # head rows in column-major order, the V row last: Shape (n_tril + 1, width)
+        Wh = self.head.weight.index_select(0, self.cm_perm)
+        Wl, bl = Wh[:nt], self.head.bias.index_select(0, self.cm_perm[:nt])
+        Ws = [W1, *(lin.weight for lin in self.trunk[1:])]
+        bs = [b1, *(lin.bias for lin in self.trunk[1:])]
+        widths = [W.shape[0] for W in Ws]
+        # one buffer per layer (h_i) holds its primal output, then its tangent, then its adjoint
+        hs = [self._work(f"h{i}", (B, w), q) for i, w in enumerate(widths)]
+        # primal trunk, then the L head (batch-last)
+        h, ds = self._features(q), []
+        for i, (W, b) in enumerate(zip(Ws, bs)):
+            a = torch.addmm(b, h, W.t(), out=hs[i])
+            h, d = self._activate_into(a, self._work(f"d{i}", (B, widths[i]), q))
+            ds.append(d)
+        P = torch.addmm(bl.unsqueeze(1), Wl, h.t(), out=self._work("P", (nt, B), q))
+        # tangent trunk along qd, then Ldot = dL/dq . qd
+        hd = self._features(qd)
+        for i, W in enumerate(Ws):
+            hd = torch.mm(hd, W.t(), out=hs[i]).mul_(ds[i])
+        Pd = torch.mm(Wl, hd.t(), out=self._work("Pd", (nt, B), q))
+        # L's diagonal through softplus
+        raw = P.index_select(0, self.cm_diag)
+        sig = torch.sigmoid(raw)  # softplus'
+        P.index_copy_(0, self.cm_diag, nn.functional.softplus(raw).add_(self.diag_shift))
+        Pd.index_copy_(0, self.cm_diag, Pd.index_select(0, self.cm_diag).mul_(sig))
+        # kinetic terms on the packed triangle: w = L^T qd, wd = Ldot^T qd (sums over columns),
+        # Mdot qd = Ldot w + L wd (sums over rows), adjoint seed dT/dL_p = qd_{row p} w_{col p}
+        seed = self._work("seed", (nt + 1, B), q)  # [dT/dL; dT/dV = -1] for the adjoint GEMM
+        qr = torch.index_select(qd.t().contiguous(), 0, self.cm_rows, out=seed[:nt])
+        X = torch.mul(P, qr, out=self._work("X", (nt, B), q))
+        w = q.new_zeros(n, B).index_add_(0, self.cm_cols, X)
+        wd = q.new_zeros(n, B).index_add_(0, self.cm_cols, torch.mul(Pd, qr, out=X))
+        wc = torch.index_select(w, 0, self.cm_cols, out=self._work("wc", (nt, B), q))
+        X = torch.index_select(wd, 0, self.cm_cols, out=X).mul_(P).addcmul_(Pd, wc)
+        bias = q.new_zeros(n, B).index_add_(0, self.cm_rows, X)
+        gp = qr.mul_(wc)
+        gp.index_copy_(0, self.cm_diag, gp.index_select(0, self.cm_diag).mul_(sig))
+        seed[nt] = -1.0
+        # adjoint pass of T - V back to the features (batch-last at the end)
+        g = torch.mm(seed.t(), Wh, out=hs[-1])
+        for i in range(len(Ws) - 1, 0, -1):
+            g = torch.mm(g.mul_(ds[i]), Ws[i], out=hs[i - 1])
+        gq = torch.mm(W1.t(), g.mul_(ds[0]).t())  # (m, batch)
+        if self._all_features:
+            bias.sub_(gq)
+        else:
+            bias.index_add_(0, self.feat_idx, gq, alpha=-1.0)
+        return P, bias
+
+    def _cholesky_solve_t(self, P: Tensor, rhs: Tensor) -> Tensor:
+        """Solve ``(L L^T + eps*I) x = rhs``, batch-last and without autograd.
+
+        One right-looking pass over the augmented ``A = [M | rhs]`` (Shape (n, n+1, batch)) adds
+        ``M = L L^T + eps*I`` column by column, factorises it (``M = C C^T``) and forward-
+        substitutes ``y = C^-1 rhs`` (the last column); back-substitution then gives ``x = C^-T y``.
+
+        Args:
+            P: Shape (n_tril, batch), L packed column by column.
+            rhs: Shape (n_q, batch); solved in place when it already is the last column of the work
+                buffer ``A`` (as :meth:`_forward_dynamics_t` passes it).
+
+        Returns:
+            x: Shape (n_q, batch) (a view into the work buffer).
+        """
+        n, off = self.n_q, self.cm_offsets
+        if self.eps == 0.0:  # L already is the Cholesky factor of M
+            return self._tri_solve_t(P, rhs)
+        A = self._work("A", (n, n + 1, P.shape[1]), P)
+        if rhs.data_ptr() != A[:, n].data_ptr():
+            A[:, n] = rhs
+        for j in range(n):
+            lj = P[off[j] : off[j] + n - j]  # column j of L: rows j..n-1, Shape (n-j, batch)
+            if j == 0:  # the first rank-1 term of L L^T fills the whole (uninitialised) M block
+                torch.mul(lj.unsqueeze(1), lj.unsqueeze(0), out=A[:, :n])
+                A[:, :n].diagonal(dim1=0, dim2=1).add_(self.eps)
+            else:
+                A[j:, j:n].addcmul_(lj.unsqueeze(1), lj.unsqueeze(0))
+            d = A[j, j].sqrt_()
+            row = A[j, j + 1 :].div_(d)  # C[j+1:, j] and y_j
+            if j + 1 < n:
+                A[j + 1 :, j + 1 :].addcmul_(row[:-1].unsqueeze(1), row.unsqueeze(0), value=-1.0)
+        # now C[i, j] (i > j) = A[j, i] and C[j, j] = A[j, j]
+        y = A[:, n]
+        for j in range(n - 1, -1, -1):
+            xj = y[j].div_(A[j, j])
+            if j:
+                y[:j].addcmul_(A[:j, j], xj, value=-1.0)
+        return y
+
+    def _tri_solve_t(self, P: Tensor, rhs: Tensor) -> Tensor:
+        """Solve ``L L^T x = rhs`` (``eps == 0``) by two triangular solves on the packed factor.
+        P: Shape (n_tril, batch) column-major packed L; rhs: Shape (n_q, batch) -> Shape (n_q, batch)."""
+        n, off = self.n_q, self.cm_offsets
+        y = rhs.clone()
+        for j in range(n):  # forward, column-oriented: L y = rhs
+            yj = y[j].div_(P[off[j]])
+            if j + 1 < n:
+                y[j + 1 :].addcmul_(P[off[j] + 1 : off[j] + n - j], yj, value=-1.0)
+        for j in range(n - 1, -1, -1):  # backward: L^T x = y (row j of L^T = column j of L)
+            if j + 1 < n:
+                y[j].sub_((P[off[j] + 1 : off[j] + n - j] * y[j + 1 :]).sum(0))
+            y[j].div_(P[off[j]])
+        return y
+
+    def _external_force_t(self, q: Tensor, qd: Tensor, u: Tensor | None) -> Tensor:
+        """:meth:`external_force` of the inference path (same math, input and layer outputs in
+        work buffers). Shapes as there; the result Shape (batch, n_q) is a work buffer."""
+        f = self.force
+        assert f is not None
+        if f.out_norm:  # not how LagrangianDynamics builds F_theta; keep the plain path
+            return self.external_force(q, qd, u)
+        B = q.shape[0]
+        x = self._work("f_in", (B, f.in_dim), q)
+        col = 0
+        for k in self.cfg.force_inputs:  # the concatenation of _force_input, written in place
+            part = {"q": self._features(q), "qd": qd, "u": u}[k]
+            width = {"q": len(self.feat_idx), "qd": self.n_q, "u": self.n_u}[k]
+            if part is None:
+                x[:, col : col + width].zero_()
+            else:
+                x[:, col : col + width] = part
+            col += width
+        h = x
+        last = len(f.layers) - 1
+        for i, lin in enumerate(f.layers):
+            W, b = lin.weight, lin.bias
+            if i == 0 and f.in_norm:  # as MLP.forward: the input normalisation folded into layer 0
+                W = W / f.in_std
+                b = b - torch.mv(W, f.in_mean)
+            h = torch.addmm(b, h, W.t(), out=self._work(f"f{i}", (B, lin.out_features), q))
+            if i < last:
+                h = activate(h, f.activation)
+        return h
+
+    def _forward_dynamics_t(self, q: Tensor, qd: Tensor, u: Tensor, route: Solve) -> Tensor:
+        """Inference-only :meth:`forward_dynamics` (no autograd graph): ``qdd`` Shape (batch, n_q),
+        possibly a view into a work buffer (valid until the next call from this thread)."""
+        n = self.n_q
+        P, bias = self._bias_force_t(q, qd)
+        if route == "cholesky" and self.eps != 0.0:
+            rhs = self._work("A", (n, n + 1, q.shape[0]), q)[:, n]  # solved in place
+        else:
+            rhs = torch.empty_like(bias)
+        if self.force is not None:
+            torch.sub(self._external_force_t(q, qd, u).t(), bias, out=rhs)
+        else:
+            torch.neg(bias, out=rhs)
+        if self.cfg.actuated and self.n_u:
+            rhs[n - self.n_u :] += u.t()
+        if route == "cholesky":
+            return self._cholesky_solve_t(P, rhs).t()
+        return self._eig_solve_t(P, rhs)
+
+    def _eig_solve_t(self, P: Tensor, rhs: Tensor) -> Tensor:
+        """``x = V diag(1/lambda) V^T rhs`` from ``lambda, V = eigh(L L^T + eps*I)``, without
+        autograd. P: Shape (n_tril, batch) column-major packed L; rhs: Shape (n_q, batch) -> x Shape
+        (batch, n_q)."""
+        n, B = self.n_q, P.shape[1]
+        # dense L, batch-first; only the lower triangle is ever written, the rest stays zero
+        L = self._work("L", (B, n * n), P, zero=True).index_copy_(1, self.cm_dense_pos, P.t()).view(B, n, n)
+        M = torch.bmm(L, L.transpose(1, 2), out=self._work("M", (B, n, n), P))
+        if self.eps:
+            M.diagonal(dim1=1, dim2=2).add_(self.eps)
+        lam, V = torch.linalg.eigh(M)
+        y = torch.mul(V, rhs.t().unsqueeze(2)).sum(1).div_(lam)  # Lambda^-1 V^T rhs, Shape (batch, n)
+        return torch.mul(V, y.unsqueeze(1)).sum(2)
+
     # ------------------------------------------------------------------ public physics
     def mass_factor(self, q: Tensor) -> Tensor:
         """Lower-triangular ``L(q)`` with positive diagonal. Shape (batch, n_q, n_q)."""
@@ -448,8 +720,15 @@ class LagrangianDynamics(DynamicsModel):
             route: ``"cholesky"`` or ``"eig"``; default ``cfg.solve``.
 
         Returns:
-            qdd: Shape (batch, n_q).
+            qdd: Shape (batch, n_q). Without grad mode this comes from the inference path (same
+            math, see the module docstring).
         """
+        route = route or self.cfg.solve
+        if route not in ("cholesky", "eig"):
+            raise ValueError(f"unknown solve route {route!r}")
+        if self._inference_path(q):
+            # a copy: the inference path returns a view into this thread's work buffer
+            return self._forward_dynamics_t(q, qd, u, route).clone(memory_format=torch.contiguous_format)
         net, bias = self._terms(q, qd)
         rhs = self.actuation(u) - bias
         if self.force is not None:
@@ -462,7 +741,10 @@ class LagrangianDynamics(DynamicsModel):
 
     def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """Semi-implicit Euler: ``qd' = qd + qdd*dt``, ``q' = q + qd'*dt``. Shapes (batch, n_q)."""
-        qdd = self.forward_dynamics(q, qd, u)
+        if self._inference_path(q):  # straight from the work buffer (forward_dynamics copies)
+            qdd = self._forward_dynamics_t(q, qd, u, self.cfg.solve)
+        else:
+            qdd = self.forward_dynamics(q, qd, u)
         qd_next = qd + qdd * self.dt
         return q + qd_next * self.dt, qd_next
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import pytest
 import torch
 
-from learners.models import GO1_Q_FEATURE_INDEX, LNNConfig, make_model
-from learners.models.lagrangian import LagrangianDynamics, tril_indices
+from learners.models import GO1_Q_FEATURE_INDEX, LNNConfig, lagrangian, make_model
+from learners.models.lagrangian import LagrangianDynamics, column_major_tril, tril_indices
 from learners.models.toy import DoublePendulum, Pendulum
 
 F64 = torch.float64
@@ -286,6 +287,141 @@ def test_parameter_gradients_of_losses_are_finite_and_nonzero():
         grads = {k: p.grad for k, p in model.named_parameters()}
         assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads.values()), variant
         assert float(grads["trunk.0.weight"].abs().sum()) > 0 and float(grads["head.weight"].abs().sum()) > 0
+
+
+# ----------------------------------------------------------------------------- inference path
+# Under no_grad and from INFERENCE_PATH_MIN_BATCH rows, forward_dynamics/step take a separate path
+# (batch-last heads, a vectorised Cholesky, reused work buffers); it must compute the same numbers
+# as the differentiable path. ``all_batches`` lowers the threshold so small batches take it too.
+@pytest.fixture
+def all_batches(monkeypatch):
+    monkeypatch.setattr(lagrangian, "INFERENCE_PATH_MIN_BATCH", 0)
+
+
+def test_inference_path_dispatch():
+    model = _model()
+    q = torch.zeros(lagrangian.INFERENCE_PATH_MIN_BATCH, model.n_q, dtype=F64)
+    assert not model._inference_path(q)  # grad mode
+    with torch.no_grad():
+        assert model._inference_path(q) and not model._inference_path(q[1:])
+    with torch.inference_mode():
+        assert model._inference_path(q)
+
+
+@pytest.mark.usefixtures("all_batches")
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"q_feature_index": (0, 2, 3)},
+        {"eps": 0.0},
+        {"use_force": False, "hidden": (8,)},
+        {"activation": "softplus", "hidden": (16, 8, 12)},
+        {"n_u": 4},
+        {"actuated": False},
+        {"n_q": 1, "n_u": 0},
+        {"force_inputs": ("qd",)},
+        {"force_inputs": ("u", "q"), "q_feature_index": (1, 3)},
+    ],
+)
+@pytest.mark.parametrize("route", ["cholesky", "eig"])
+def test_inference_path_matches_autograd_path(kw, route):
+    model = _model(force_scale=0.3, **kw)
+    q, qd, u = _states(model, batch=16)
+    ref = model.forward_dynamics(q, qd, u, route=route)
+    assert ref.requires_grad  # the reference really is the differentiable path
+    with torch.no_grad():
+        out = model.forward_dynamics(q, qd, u, route=route)
+        s_out = model.step(q, qd, u)
+    s_ref = model.step(q, qd, u)
+    assert _rel(out, ref.detach()) < 1e-12
+    assert _rel(s_out[1], s_ref[1].detach()) < 1e-12 and _rel(s_out[0], s_ref[0].detach()) < 1e-12
+
+
+def test_inference_path_bias_force_matches_autograd():
+    """c + g of the inference path (batch-last) against plain autograd."""
+    model = _model(q_feature_index=(0, 2, 3))
+    q, qd, _ = _states(model)
+    mdot_ref = torch.autograd.functional.jvp(model.mass_matrix, q, qd)[1]
+    qq = q.clone().requires_grad_()
+    (dT,) = torch.autograd.grad(0.5 * torch.einsum("bi,bij,bj->b", qd, model.mass_matrix(qq), qd).sum(), qq)
+    (g_ref,) = torch.autograd.grad(model.potential(qq).sum(), qq)
+    with torch.no_grad():
+        P, bias = model._bias_force_t(q, qd)
+        L = model.mass_factor(q)
+    assert _rel(bias.t(), torch.einsum("bij,bj->bi", mdot_ref, qd) - dT + g_ref) < 1e-12
+    r, c = column_major_tril(model.n_q)
+    assert _rel(P.t(), L[:, r, c]) < 1e-14
+
+
+def test_column_major_tril_layout():
+    r, c = column_major_tril(4)
+    expected = [(0, 0), (1, 0), (2, 0), (3, 0), (1, 1), (2, 1), (3, 1), (2, 2), (3, 2), (3, 3)]
+    assert list(zip(r.tolist(), c.tolist())) == expected
+    model = make_model("lnn_fd", LNNConfig(n_q=4, n_u=2, hidden=(8,)))
+    assert model.cm_offsets == (0, 4, 7, 9)
+    assert torch.equal(r[list(model.cm_offsets)], c[list(model.cm_offsets)])
+
+
+def test_inference_path_float32_go1_size_matches_autograd():
+    torch.manual_seed(0)
+    model = make_model("lnn_fd", LNNConfig(q_feature_index=GO1_Q_FEATURE_INDEX))
+    batch = lagrangian.INFERENCE_PATH_MIN_BATCH  # the default threshold: no fixture here
+    q, qd, u = torch.randn(batch, 18) * 0.3, torch.randn(batch, 18), torch.randn(batch, 12)
+    ref = model.to(F64).forward_dynamics(q.double(), qd.double(), u.double()).detach().float()
+    model = model.float()
+    with torch.no_grad():
+        assert model._inference_path(q)
+        out = model.forward_dynamics(q, qd, u)
+    assert float((out - ref).abs().max()) < 1e-4 * float(ref.abs().max())
+
+
+@pytest.mark.usefixtures("all_batches")
+@pytest.mark.parametrize("n_q, n_u", [(1, 0), (4, 2)])
+def test_inference_path_outputs_do_not_alias_work_buffers(n_q, n_u):
+    model = _model(n_q=n_q, n_u=n_u, force_scale=0.3)
+    q, qd, u = _states(model)
+    with torch.no_grad():
+        qdd = model.forward_dynamics(q, qd, u)
+        q1, qd1 = model.step(q, qd, u)
+        kept = [t.clone() for t in (qdd, q1, qd1)]
+        model.forward_dynamics(2 * q, -qd, u)
+        model.step(2 * q, -qd, u)
+    assert all(torch.equal(a, b) for a, b in zip((qdd, q1, qd1), kept))
+
+
+@pytest.mark.usefixtures("all_batches")
+def test_inference_path_work_buffers_modes_threads_and_cap(monkeypatch):
+    model = _model(force_scale=0.3)
+    q, qd, u = _states(model, batch=8)
+    ref = model.forward_dynamics(q, qd, u).detach()
+    with torch.inference_mode():  # buffers made here are inference tensors ...
+        a = model.forward_dynamics(q, qd, u)
+    with torch.no_grad():  # ... and must not be written to outside inference mode
+        b = model.forward_dynamics(q, qd, u)
+    assert _rel(a, ref) < 1e-12 and _rel(b, ref) < 1e-12
+    model.free_inference_buffers()
+    with monkeypatch.context() as mp:
+        mp.setattr(lagrangian, "WORK_CACHE_BYTES", 0)  # nothing cached: fresh buffers each call
+        with torch.no_grad():
+            assert _rel(model.forward_dynamics(q, qd, u), ref) < 1e-12
+
+    with torch.no_grad():
+        refs = [model.forward_dynamics(q * (k + 1), qd, u) for k in range(3)]
+    bad: list[int] = []
+
+    def worker(k: int) -> None:
+        with torch.no_grad():
+            for _ in range(30):
+                if not torch.equal(model.forward_dynamics(q * (k + 1), qd, u), refs[k]):
+                    bad.append(k)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not bad
 
 
 def test_config_validation():
