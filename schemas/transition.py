@@ -49,8 +49,10 @@ __all__ = [
     "allocate_columns",
     "arrow_schema",
     "build_batch",
+    "check_column_values",
     "concat",
     "decode",
+    "decode_layout",
     "encode",
     "encode_columns",
     "field_width",
@@ -298,7 +300,19 @@ def _layout_from_metadata(metadata: Mapping[bytes, bytes] | None) -> tuple[int, 
 
 
 def _meta_reward_terms(metadata: Mapping[bytes, bytes]) -> tuple[str, ...]:
-    text = _meta_str(metadata, KEY_REWARD_TERMS)
+    if KEY_REWARD_TERMS not in metadata:
+        raise SchemaError("transition batch: header key 'loco.reward_terms' missing")
+    return _parse_reward_terms(metadata[KEY_REWARD_TERMS])
+
+
+@functools.lru_cache(maxsize=256)
+def _parse_reward_terms(raw: bytes) -> tuple[str, ...]:
+    """The reward term names of a ``loco.reward_terms`` value (cached: every batch of a run repeats it;
+    errors are raised again each time, not cached)."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise SchemaError("transition batch: header key 'loco.reward_terms' is not utf-8") from None
     try:
         terms = json.loads(text)
     except ValueError:
@@ -383,10 +397,11 @@ def _prepare_column(field: Field, value: object, n: int, width: int | None) -> n
 
 def _check_finite(name: str, flat: np.ndarray, width: int) -> None:
     """Raise SchemaError naming ``name`` and the first bad row if ``flat`` holds NaN or +-inf."""
-    # A float64 sum of float32/float64 finite values is finite unless it overflows (float64 input
-    # only); NaN or inf anywhere makes it non-finite. The exact element-wise check runs only then.
+    # NaN or inf anywhere makes the sum non-finite; a sum of finite values is finite unless it
+    # overflows. Summing in the column's own dtype (SIMD, ~4x faster than a float64 sum of float32)
+    # can overflow for huge finite values, so the exact element-wise check runs whenever it is not.
     with np.errstate(over="ignore", invalid="ignore"):
-        total = flat.sum(dtype=np.float64)
+        total = flat.sum()
     if np.isfinite(total):
         return
     ok = np.isfinite(flat)
@@ -562,8 +577,12 @@ def _read_single_batch(buf: pa.Buffer) -> pa.RecordBatch:
     return batch
 
 
-def _flat_values(column: pa.Array) -> pa.Array:
+def _flat_values(column: pa.Array | pa.ChunkedArray) -> pa.Array | pa.ChunkedArray:
     """Flat child values of a fixed-size list column (respecting offset), zero-copy."""
+    if isinstance(column, pa.ChunkedArray):
+        if not pa.types.is_fixed_size_list(column.type):
+            return column
+        return pa.chunked_array([_flat_values(chunk) for chunk in column.chunks], column.type.value_type)
     if isinstance(column, pa.FixedSizeListArray):
         size = column.type.list_size
         # slicing the child array avoids pyarrow's compute dispatch behind ``flatten()``
@@ -574,18 +593,76 @@ def _flat_values(column: pa.Array) -> pa.Array:
 def _check_values(batch: pa.RecordBatch, index: Mapping[str, int], fields: Sequence[Field]) -> None:
     """No nulls anywhere, floats finite, ids / steps / times non-negative."""
     for field in fields:
-        column = batch.column(index[field.name])
-        values = _flat_values(column)
-        if column.null_count or values.null_count:
-            raise SchemaError(f"transition batch: column {field.name!r} has null values")
-        if field.dtype == "bool":
-            continue
-        flat = values.to_numpy(zero_copy_only=False)
-        if field.is_float:
-            width = column.type.list_size if field.is_vector else 1
-            _check_finite(field.name, flat, width)
-        if field.name in _NON_NEGATIVE and flat.size and flat.min() < 0:
-            raise SchemaError(f"transition batch: column {field.name!r} has negative values")
+        check_column_values(field, batch.column(index[field.name]))
+
+
+def check_column_values(field: Field, column: pa.Array | pa.ChunkedArray, values: np.ndarray | None = None) -> None:
+    """The per-value checks :func:`decode` makes on one column: no nulls, finite floats, and
+    ``env_id`` / ``episode_id`` / ``step`` / ``sim_time`` non-negative.
+
+    Args:
+        field: the column's field.
+        column: the column, of ``field``'s type (as :func:`decode_layout` guarantees). It may be the
+            concatenation of many batches' columns (``pa.concat_arrays``, or a chunked array): it
+            passes exactly when every piece would, so a reader can check many batches at once and, only
+            when that fails, decode them one by one to find the bad one (the row in the message is then
+            counted from the start of ``column``).
+        values: optional numpy array holding exactly ``column``'s values (``(n,)`` or ``(n, width)``,
+            C-contiguous, e.g. a copy in aligned memory): the value checks read it instead of the Arrow
+            buffers (nulls are still counted on ``column``).
+
+    Raises:
+        SchemaError: naming the column (and the row, for a non-finite value).
+    """
+    flat_values = _flat_values(column)
+    if column.null_count or flat_values.null_count:
+        raise SchemaError(f"transition batch: column {field.name!r} has null values")
+    if field.dtype == "bool":
+        return
+    flat = flat_values.to_numpy(zero_copy_only=False) if values is None else values.reshape(-1)
+    if field.is_float:
+        width = column.type.list_size if field.is_vector else 1
+        _check_finite(field.name, flat, width)
+    if field.name in _NON_NEGATIVE and flat.size and flat.min() < 0:
+        raise SchemaError(f"transition batch: column {field.name!r} has negative values")
+
+
+_UNALIGNED_OPTIONS = pa.ipc.IpcReadOptions(use_threads=False)  # never copies: buffers stay where they are
+
+
+def decode_layout(data: bytes | bytearray | memoryview | pa.Buffer) -> tuple[BatchHeader, pa.RecordBatch] | None:
+    """:func:`decode` without the per-value checks, for the common case only; ``None`` otherwise.
+
+    Makes every check :func:`decode` makes except :func:`check_column_values` (the framing: exactly
+    one record batch, end-of-stream marker, no trailing bytes, full Arrow validation; the header; the
+    column names, order and types), and accepts only payloads of the current version whose columns
+    are already in :data:`FIELDS` order with non-nullable fields, so the batch is returned as read.
+    Anything else, good or bad (an older version to upgrade, another column order, junk), gives
+    ``None``: call :func:`decode`, which upgrades it or raises the right :class:`SchemaError`.
+
+    So ``decode_layout(data)`` plus :func:`check_column_values` on every column accepts exactly
+    what :func:`decode` accepts, with the same header and values. Buffers are not realigned (they
+    may be misaligned views of ``data``): meant for readers that copy the columns out (e.g.
+    concatenate them) before looking at the values.
+    """
+    try:
+        buf = _as_buffer(data)
+        if buf.size < len(_EOS) or buf[buf.size - len(_EOS) :].to_pybytes() != _EOS:
+            return None
+        source = pa.BufferReader(buf)
+        reader = pa.ipc.open_stream(source, options=_UNALIGNED_OPTIONS)
+        schema = reader.schema
+        header, version = _header_from_metadata(schema.metadata)
+        expected = _base_schema(version, header.obs_dim, header.n_terms)
+        if version != CURRENT_VERSION or not schema.equals(expected, check_metadata=False):
+            return None
+        batch = reader.read_next_batch()
+        if source.tell() != buf.size - len(_EOS):  # only the end-of-stream marker may follow
+            return None
+        batch.validate(full=True)
+        return header, batch
+    except Exception:  # anything unusual (SchemaError, pyarrow errors on junk): decode says what
+        return None
 
 
 def decode(data: bytes | bytearray | memoryview | pa.Buffer) -> tuple[BatchHeader, pa.RecordBatch]:

@@ -95,9 +95,11 @@ def read_rates(run_dir: Path | str, *, repeats: int = 3, validate: bool = True) 
     """Archive -> tensors and raw read rates over the same segment files (best of ``repeats``).
 
     * **archive -> tensors**: ``open_run(run_dir).read_columns(all fields)`` then :func:`to_torch`:
-      read, decompress, parse records, decode and validate every batch (:func:`schemas.decode`),
-      concatenate each column, wrap as tensors. ``validate=False`` measures the trusted path of
-      :meth:`~pipeline.archive.reader.Run.read_columns` (layout checks only).
+      read, decompress and CRC-check every chunk, parse records, decode and validate every batch (all
+      the checks of :func:`schemas.decode`: framing, header and layout batch by batch, values column
+      by column over a few chunks at a time), concatenate each column, wrap as tensors.
+      ``validate=False`` measures the trusted path of :meth:`~pipeline.archive.reader.Run.read_columns`
+      (layout checks only).
     * **raw**: read the same files and decompress every chunk (:func:`iter_chunk_payloads`), with no
       message parsing and no decoding: what any reader of these files must at least pay.
 

@@ -21,9 +21,9 @@ decompressed chunk.
 from __future__ import annotations
 
 import io
+import os
 import struct
 import threading
-import zlib
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -32,6 +32,7 @@ from typing import IO, NamedTuple
 
 import lz4.frame
 import zstandard
+from isal.isal_zlib import crc32  # zlib's CRC-32, ~6x faster (ISA-L): the read path's biggest fixed cost
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -54,8 +55,10 @@ __all__ = [
     "RawMessage",
     "ReadReport",
     "SegmentReader",
+    "default_prefetch",
     "is_finished",
     "iter_chunk_payloads",
+    "uncompressed_size",
 ]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -203,7 +206,7 @@ def _chunk_records(
         if size > _MAX_RECORD:
             raise _Corrupt(f"chunk claims {size} uncompressed bytes")
         raw = memoryview(_decompress(compression, packed, size))
-        if validate_crc and crc and zlib.crc32(raw) != crc:
+        if validate_crc and crc and crc32(raw) != crc:
             raise _Corrupt("chunk CRC mismatch")
         out: list[Schema | Channel | RawMessage] = []
         pos, end = 0, len(raw)
@@ -239,7 +242,7 @@ def _chunk_records(
 def _read_attachment(body: memoryview) -> Attachment:
     record = Attachment.read(_stream(body))
     (crc,) = _U32.unpack_from(body, len(body) - 4)
-    if crc and zlib.crc32(body[:-4]) != crc:
+    if crc and crc32(body[:-4]) != crc:
         raise _Corrupt(f"attachment {record.name!r} CRC mismatch")
     return record
 
@@ -267,7 +270,8 @@ class SegmentReader:
         sequential: never use the summary index (``loco recover`` scans the records themselves).
         read_attachments: load attachment records (otherwise they are skipped).
         validate_crcs: check chunk CRCs (cheap next to decompression).
-        prefetch: chunks read and decompressed ahead by a worker thread on the indexed path (0: none).
+        prefetch: chunks read and decompressed ahead by a worker thread on the indexed path (0: none;
+            ``None``: :func:`default_prefetch`).
 
     Attributes:
         header: the MCAP header record (``None`` until read).
@@ -285,10 +289,10 @@ class SegmentReader:
         sequential: bool = False,
         read_attachments: bool = False,
         validate_crcs: bool = True,
-        prefetch: int = 2,
+        prefetch: int | None = None,
     ) -> None:
         self.path = Path(path)
-        self.prefetch = prefetch
+        self.prefetch = default_prefetch() if prefetch is None else prefetch
         self.strict = strict
         self.sequential = sequential
         self.read_attachments = read_attachments
@@ -417,7 +421,7 @@ class SegmentReader:
             return None
         f.seek(start)
         data = f.read(footer_at - start)
-        if crc and zlib.crc32(tail[: _FOOTER_LEN - 4], zlib.crc32(data)) != crc:
+        if crc and crc32(tail[: _FOOTER_LEN - 4], crc32(data)) != crc:
             return None
         summary = _Summary()
         view, pos = memoryview(data), 0
@@ -619,6 +623,18 @@ _TOP_LEVEL: dict[int, Callable[[memoryview], Record]] = {
 }
 
 
+def default_prefetch() -> int:
+    """Chunks a :class:`SegmentReader` reads ahead by default: 2 when this process may use more than two
+    CPUs, else 0. On two CPUs the worker thread competes with the consumer (and the GIL) for the same
+    cores: on a shared 2-vCPU machine ``Run.read_columns`` measured no faster with it at moderate load
+    and about 30% slower under heavy load (medians of interleaved runs)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cpus = os.cpu_count() or 1
+    return 2 if cpus > 2 else 0
+
+
 def is_finished(path: Path | str) -> bool:
     """True if ``path`` ends with a valid MCAP footer and magic (the writer called ``finish``): the cheap
     test a follower uses before reading a segment (reads 37 bytes)."""
@@ -636,6 +652,21 @@ def is_finished(path: Path | str) -> bool:
         return False
     opcode, length = _REC.unpack_from(tail, 0)
     return tail[-len(MAGIC) :] == MAGIC and opcode == Opcode.FOOTER and length == _FOOTER_BODY.size
+
+
+def uncompressed_size(path: Path | str) -> int | None:
+    """Uncompressed bytes of all chunks of a finished segment, from its summary (chunk indexes); ``None``
+    when the file has no usable summary (unfinished, damaged) or cannot be read. Reads only the tail."""
+    reader = SegmentReader(path, strict=False)
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, io.SEEK_END)
+            summary = reader._read_summary(f, size)
+    except OSError:
+        return None
+    if summary is None:
+        return None
+    return sum(index.uncompressed_size for index in summary.chunk_indexes)
 
 
 def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview]:

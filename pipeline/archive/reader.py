@@ -18,8 +18,8 @@ killed right after a flush) read fine in both modes.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -29,9 +29,10 @@ import pyarrow.compute as pc
 
 from pipeline.archive import layout
 from pipeline.archive.errors import ArchiveError
-from pipeline.archive.mcapio import RawMessage, ReadReport, SegmentReader, is_finished
+from pipeline.archive.mcapio import RawMessage, ReadReport, SegmentReader, is_finished, uncompressed_size
 from schemas import (
     FIELD_NAMES,
+    FIELDS,
     BatchHeader,
     Event,
     RunManifest,
@@ -41,6 +42,7 @@ from schemas import (
     decode_event,
     header_of,
 )
+from schemas.transition import check_column_values, decode_layout
 
 if TYPE_CHECKING:
     import torch
@@ -202,28 +204,34 @@ class Run:
         wanted_kinds = frozenset(kinds)
         wanted = None if collectors is None else frozenset(collectors)
         strict = self.strict if strict is None else strict
-
         for segment in self.segments:
-            reader = SegmentReader(segment, strict=strict)
-            cache: dict[int, layout.TopicInfo | None] = {}
+            for info, message in self._segment_raw(segment, wanted_kinds, wanted, strict):
+                yield segment, info, message
 
-            def keep(channel: Channel, cache: dict[int, layout.TopicInfo | None] = cache) -> bool:
-                info = layout.parse_topic(channel.topic)
-                if info is not None and (info.kind not in wanted_kinds or (
-                    wanted is not None and info.kind != "quarantine" and info.collector_id not in wanted
-                )):
-                    info = None
-                cache[channel.id] = info
-                return info is not None
+    def _segment_raw(
+        self, segment: Path, kinds: frozenset[str], collectors: frozenset[str] | None, strict: bool
+    ) -> Iterator[tuple[layout.TopicInfo, RawMessage]]:
+        """:meth:`iter_raw` for one segment (``collectors=None``: all); records its report."""
+        reader = SegmentReader(segment, strict=strict)
+        cache: dict[int, layout.TopicInfo | None] = {}
 
-            try:
-                for channel, message in reader.messages(keep):
-                    info = cache[channel.id]
-                    assert info is not None
-                    yield segment, info, message
-            finally:
-                if reader.report is not None:  # also when strict mode raised at lost data
-                    self.reports[segment] = reader.report
+        def keep(channel: Channel) -> bool:
+            info = layout.parse_topic(channel.topic)
+            if info is not None and (info.kind not in kinds or (
+                collectors is not None and info.kind != "quarantine" and info.collector_id not in collectors
+            )):
+                info = None
+            cache[channel.id] = info
+            return info is not None
+
+        try:
+            for channel, message in reader.messages(keep):
+                info = cache[channel.id]
+                assert info is not None
+                yield info, message
+        finally:
+            if reader.report is not None:  # also when strict mode raised at lost data
+                self.reports[segment] = reader.report
 
     def check(self) -> list[ReadReport]:
         """Read every segment (without decoding payloads) and return the reports (never raises for
@@ -293,55 +301,85 @@ class Run:
         Args:
             fields: names from :data:`schemas.FIELD_NAMES` and :data:`PSEUDO_COLUMNS`.
             collectors: restrict to these collector ids.
-            validate: decode every batch with :func:`schemas.decode` (all checks). ``False`` trusts what
+            validate: every batch gets all the checks of :func:`schemas.decode`. ``False`` trusts what
                 the recorder validated on the way in (and the chunk CRCs checked on the way out): header
-                and column layout are still checked, values (finite floats, ids >= 0, no nulls) are not;
-                about 4x less decoding work per batch. Payloads of an older version always get ``decode``.
+                and column layout are still checked, values (finite floats, ids >= 0, no nulls) are not.
+                Payloads of an older version always get ``decode``.
 
         Returns:
             name -> array with ``N`` = total rows: scalar fields ``(N,)``, vector fields ``(N, width)``,
-            in file order. Arrays are freshly allocated and writable (one copy out of the decoded
-            batches, done segment by segment so memory stays near the size of the result), so
-            :func:`to_torch` shares their memory.
+            in file order. Arrays are freshly allocated, owned and writable, so :func:`to_torch` shares
+            their memory.
 
         Raises:
             ArchiveError: unknown field, widths that differ between batches (e.g. two ``obs_dim``), or
-                (strict) lost data.
+                (strict) lost data or a stored batch that does not decode.
+
+        How: batches are decoded one by one without their per-value checks
+        (:func:`schemas.transition.decode_layout`). Every few MCAP chunks (:data:`_GROUP_BYTES`) their
+        batches are concatenated column by column, copied into the result and checked in one go per
+        column (:func:`schemas.transition.check_column_values`; every column when ``validate``), so the
+        chunks' memory is released and reused soon. A group whose values do not pass is decoded again
+        batch by batch with :func:`schemas.decode`, which gives exactly the errors (strict) or the
+        dropped batches (lenient) of a one-by-one decode, in file order.
         """
         fields = list(fields)
-        index = {name: i for i, name in enumerate(FIELD_NAMES)}  # decode returns FIELDS order
         unknown = [f for f in fields if f not in FIELD_NAMES and f not in PSEUDO_COLUMNS]
         if unknown:
             raise ArchiveError(f"unknown column {unknown[0]!r}; columns are {', '.join(FIELD_NAMES + PSEUDO_COLUMNS)}")
-        parts: dict[str, list[np.ndarray]] = {f: [] for f in fields}
-        pending: dict[str, list[Any]] = {f: [] for f in fields}  # this segment's Arrow / numpy pieces
-        current: Path | None = None
-        for segment, header, batch, log_time, _ in self.iter_batch_records(collectors, validate=validate):
-            if segment != current:
-                _flush_parts(pending, parts)
-                current = segment
-            n = batch.num_rows
-            columns = batch.columns
-            for name in fields:
-                if name == "collector_id":
-                    pending[name].append(np.full(n, header.collector_id))
-                elif name == "seq":
-                    pending[name].append(np.full(n, header.seq, np.int64))
-                elif name == "log_time_ns":
-                    pending[name].append(np.full(n, log_time, np.int64))
-                else:
-                    pending[name].append(columns[index[name]])  # converted per segment in _flush_parts
-        _flush_parts(pending, parts)
-        out: dict[str, np.ndarray] = {}
-        for name in fields:
-            arrays = parts[name]
-            if not arrays:
-                out[name] = _empty(name)
-            elif len(arrays) == 1:
-                out[name] = arrays[0]
-            else:
-                out[name] = _concat(name, arrays)
-        return out
+        wanted = None if collectors is None else frozenset(collectors)
+        sink = _ColumnSink(fields, _capacity_hint(self.segments))
+        for segment in self.segments:
+            chunk = _Batches(segment)
+            try:
+                for _, message in self._segment_raw(segment, _TX_KINDS, wanted, self.strict):
+                    if chunk.full_before(message):
+                        self._commit(chunk, sink, validate)
+                        chunk = _Batches(segment)
+                    self._add_batch(chunk, message, validate)
+            except ArchiveError:
+                if self.strict and validate:
+                    self._redecode(chunk, validate)  # a bad batch before this error is reported first
+                raise
+            self._commit(chunk, sink, validate)
+            sink.end_segment()
+        return sink.result()
+
+    def _add_batch(self, chunk: _Batches, message: RawMessage, validate: bool) -> None:
+        """Decode one stored batch into ``chunk``, value checks deferred to :meth:`_commit`. A payload
+        that does not decode raises :class:`ArchiveError` when strict and is skipped otherwise."""
+        try:
+            header, batch = _decode_deferred(message.data, validate)
+        except SchemaError as exc:
+            if self.strict:
+                raise ArchiveError(f"{chunk.segment.name}: stored batch does not decode: {exc}") from None
+            return
+        chunk.append(message, header, batch)
+
+    def _commit(self, chunk: _Batches, sink: _ColumnSink, validate: bool) -> None:
+        """Check one chunk's batches (``validate``: every column) and copy them into ``sink``; if that
+        fails (a bad value, or widths that differ inside the chunk), batch by batch through
+        :meth:`_redecode`."""
+        if not chunk.batches or sink.add(chunk, check=validate):
+            return
+        for one in (self._redecode(chunk, validate) if validate else chunk).split():
+            added = sink.add(one, check=False)  # decode checked its values
+            assert added  # a lone batch always "concatenates"
+
+    def _redecode(self, chunk: _Batches, validate: bool) -> _Batches:
+        """The batches of ``chunk`` that pass :func:`schemas.decode` (``validate``) or the trusted
+        decode, in order; the first that does not raises :class:`ArchiveError` when strict."""
+        decoder = decode if validate else _trusted_decode
+        good = _Batches(chunk.segment)
+        for message in chunk.messages:
+            try:
+                header, batch = decoder(message.data)
+            except SchemaError as exc:
+                if self.strict:
+                    raise ArchiveError(f"{chunk.segment.name}: stored batch does not decode: {exc}") from None
+                continue
+            good.append(message, header, batch)
+        return good
 
     def iter_batch_records(
         self, collectors: Iterable[str] | None = None, *, validate: bool = True
@@ -449,53 +487,260 @@ def _column_numpy(column: pa.Array | np.ndarray) -> np.ndarray:
     return column.to_numpy(zero_copy_only=False)
 
 
-def _concat(name: str, arrays: list[np.ndarray]) -> np.ndarray:
-    shapes = {a.shape[1:] for a in arrays}
-    if len(shapes) > 1:
-        widths = sorted(s[0] if s else 1 for s in shapes)
-        raise ArchiveError(f"column {name!r} has different widths across batches: {widths}; filter by collector")
-    return np.concatenate(arrays)
+_TX_KINDS = frozenset(("tx",))
+#: :meth:`Run.read_columns` checks and copies out the batches of whole MCAP chunks, at least this many
+#: payload bytes at a time (fewer calls per byte; still small enough to stay in cache and to release
+#: chunk memory for reuse soon).
+_GROUP_BYTES = 8 << 20
+_ALL_FIELDS = frozenset(FIELD_NAMES)
 
 
-def _flush_parts(pending: dict[str, list[Any]], parts: dict[str, list[np.ndarray]]) -> None:
-    """Concatenate one segment's pieces into owned arrays, releasing the decompressed chunks.
+@dataclass
+class _Batches:
+    """Decoded batches of some consecutive MCAP chunks (see :data:`_GROUP_BYTES`) whose values are not
+    checked yet, with their stored messages (which keep the chunks' memory alive)."""
 
-    Arrow pieces are concatenated by Arrow (one C++ copy per column, no per-batch Python) and the result
-    is viewed by numpy through its freshly allocated, mutable buffer, so it is writable without a
-    second copy; bool columns (bit-packed in Arrow) are unpacked into numpy bools.
-    """
-    for name, arrays in pending.items():
-        if not arrays:
-            continue
-        if isinstance(arrays[0], np.ndarray):
-            parts[name].append(_concat(name, arrays))
+    segment: Path
+    messages: list[RawMessage] = field(default_factory=list)
+    headers: list[BatchHeader] = field(default_factory=list)
+    batches: list[pa.RecordBatch] = field(default_factory=list)
+    nbytes: int = 0  # payload bytes
+
+    def append(self, message: RawMessage, header: BatchHeader, batch: pa.RecordBatch) -> None:
+        """Add one batch (in file order)."""
+        self.nbytes += len(message.data)
+        self.messages.append(message)
+        self.headers.append(header)
+        self.batches.append(batch)
+
+    def full_before(self, message: RawMessage) -> bool:
+        """True if the group holds :data:`_GROUP_BYTES` and ``message`` starts another MCAP chunk (its
+        data is a view of another decompressed buffer), so the group's chunks are complete."""
+        if not self.messages or self.nbytes < _GROUP_BYTES:
+            return False
+        return message.data.obj is not self.messages[-1].data.obj
+
+    def split(self) -> Iterator[_Batches]:
+        """One :class:`_Batches` per batch, in order."""
+        for message, header, batch in zip(self.messages, self.headers, self.batches, strict=True):
+            one = _Batches(self.segment)
+            one.append(message, header, batch)
+            yield one
+
+
+def _decode_deferred(data: memoryview, validate: bool) -> tuple[BatchHeader, pa.RecordBatch]:
+    """Decode one stored batch, leaving the per-value checks to the caller when ``validate``.
+
+    ``validate``: :func:`schemas.transition.decode_layout` (every check of :func:`schemas.decode` but
+    the per-value ones, which the caller must then run on every column), or :func:`schemas.decode`
+    for whatever that does not take (upgrades, junk). Otherwise :func:`_trusted_decode`. Raises
+    :class:`SchemaError`."""
+    if not validate:
+        return _trusted_decode(data)
+    decoded = decode_layout(data)
+    return decoded if decoded is not None else decode(data)
+
+
+#: Average payload size from which a chunk's batches are copied into the result one by one rather than
+#: concatenated by Arrow first: the Python cost per batch (~0.1 ms) is then below a second copy.
+_DIRECT_COPY_BYTES = 1 << 19
+
+
+def _chunk_arrays(
+    chunk: _Batches, stored: Collection[str], checked: Collection[str]
+) -> dict[str, pa.Array | pa.ChunkedArray] | None:
+    """name -> column over all batches of ``chunk`` for the ``stored`` and ``checked`` names, in
+    :data:`FIELDS` order: a lone batch's own column (zero-copy); for small batches the columns
+    concatenated by Arrow (one C++ copy each); for large ones the ``stored`` columns as chunked arrays
+    (zero-copy, copied batch by batch into the result). ``None`` if the batches' column types differ
+    (e.g. two ``obs_dim``)."""
+    batches = chunk.batches
+    if len(batches) == 1:
+        return {spec.name: batches[0].column(i) for i, spec in enumerate(FIELDS) if spec.name in checked}
+    try:  # one table over the batches (zero-copy); fails if their column types differ
+        table = pa.Table.from_batches(batches, schema=batches[0].schema.remove_metadata())
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    direct = sum(len(m.data) for m in chunk.messages) >= _DIRECT_COPY_BYTES * len(batches)
+    out: dict[str, pa.Array | pa.ChunkedArray] = {}
+    for i, spec in enumerate(FIELDS):
+        if spec.name in checked:
+            column = table.column(i)
+            out[spec.name] = column if direct and spec.name in stored else column.combine_chunks()
+    return out
+
+
+def _copy_into(dest: np.ndarray, column: pa.Array | pa.ChunkedArray) -> None:
+    """Copy ``column`` (``len(dest)`` rows, C-contiguous) into ``dest``, piece by piece for a chunked
+    array. Misaligned pieces (batch buffers are views into the chunk at any offset) are copied as bytes,
+    which numpy does at twice the speed of its unaligned element copy."""
+    pieces = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    start = 0
+    for piece in pieces:
+        values = _column_numpy(piece)
+        target = dest[start : start + len(values)]
+        if values.flags.aligned or not values.flags.c_contiguous:
+            target[...] = values
         else:
+            target.reshape(-1).view(np.uint8)[...] = values.reshape(-1).view(np.uint8)
+        start += len(values)
+
+
+def _capacity_hint(segments: Sequence[Path]) -> int:
+    """Bytes of batch data the segments may hold (uncompressed chunk bytes of finished segments,
+    file size of the others): sizes the result arrays of :meth:`Run.read_columns` up front."""
+    total = 0
+    for segment in segments:
+        size = uncompressed_size(segment)
+        if size is None:
             try:
-                combined = pa.concat_arrays(arrays)
-            except (pa.ArrowInvalid, pa.ArrowTypeError):
-                parts[name].append(_concat(name, [_column_numpy(a) for a in arrays]))  # names the widths
+                size = segment.stat().st_size
+            except OSError:
+                size = 0
+        total += size
+    return total
+
+
+def _row_bytes(header: BatchHeader) -> int:
+    """Bytes of one row in the Arrow buffers of a batch with ``header``, bool columns left out (they
+    are bit-packed): ``rows * _row_bytes <= payload bytes`` for every batch of that layout."""
+    total = 0
+    for spec in FIELDS:
+        if spec.dtype != "bool":
+            width = spec.resolve_width(header.obs_dim, header.n_terms)
+            total += np.dtype(spec.dtype).itemsize * (1 if width is None else width)
+    return max(total, 1)
+
+
+class _ColumnSink:
+    """The result of :meth:`Run.read_columns`, filled chunk by chunk.
+
+    Batch columns are copied into arrays preallocated from the capacity hint (an upper bound on the
+    rows for finished segments: pages past the end are never touched) and grown by doubling past it;
+    :meth:`result` trims them. Pseudo-columns are built at the end from per-batch values. Vector widths
+    are tracked per segment and per run, to raise the same "different widths" errors as a
+    concatenation would: at the end of the segment for a mismatch inside one, at the end for a
+    mismatch between segments (copying stops as soon as one is certain; reading and checking go on,
+    so that earlier errors in file order still come first)."""
+
+    def __init__(self, fields: Sequence[str], capacity_bytes: int) -> None:
+        self.fields = tuple(dict.fromkeys(fields))
+        self.stored = frozenset(f for f in self.fields if f not in PSEUDO_COLUMNS)
+        self.capacity_bytes = capacity_bytes
+        self.rows = 0
+        self.batches = 0
+        self._arrays: dict[str, np.ndarray] = {}
+        self._segment_widths: dict[str, set[int]] = {f: set() for f in self.stored}
+        self._run_widths: dict[str, set[int]] = {f: set() for f in self.stored}
+        self._mismatch = False
+        self._ids: list[str] = []
+        self._seqs: list[int] = []
+        self._log_times: list[int] = []
+        self._counts: list[int] = []
+
+    def add(self, chunk: _Batches, *, check: bool) -> bool:
+        """Append the batches of ``chunk``; ``check``: with :func:`check_column_values` on every column
+        of :data:`FIELDS`, run on the copy in the result where there is one (aligned, still in cache).
+        False (and nothing appended) if a check fails or the batches do not concatenate."""
+        arrays = _chunk_arrays(chunk, self.stored, _ALL_FIELDS if check else self.stored)
+        if arrays is None:
+            return False
+        widths = {name: a.type.list_size for name, a in arrays.items() if name in self.stored and a.type.num_fields}
+        mismatch = self._mismatch or any(
+            len(self._segment_widths[name] | self._run_widths[name] | {w}) > 1 for name, w in widths.items()
+        )
+        n = sum(batch.num_rows for batch in chunk.batches)
+        if not self._copy_and_check(arrays, n, chunk.headers[0], copy=not mismatch, check=check):
+            return False
+        for name, width in widths.items():
+            self._segment_widths[name].add(width)
+        self._mismatch = mismatch
+        self._ids += [h.collector_id for h in chunk.headers]
+        self._seqs += [h.seq for h in chunk.headers]
+        self._log_times += [m.log_time for m in chunk.messages]
+        self._counts += [batch.num_rows for batch in chunk.batches]
+        self.rows += n
+        self.batches += len(chunk.batches)
+        return True
+
+    def _copy_and_check(
+        self, arrays: Mapping[str, pa.Array | pa.ChunkedArray], n: int, header: BatchHeader, *, copy: bool,
+        check: bool,
+    ) -> bool:
+        """Copy the stored ``arrays`` (``n`` rows) past the rows so far (``copy``) and check them all
+        (``check``); False at the first failed check (the rows so far are untouched)."""
+        for spec in FIELDS:
+            array = arrays.get(spec.name)
+            if array is None:
+                continue
+            values = None
+            if copy and spec.name in self.stored:
+                values = self._reserve(spec.name, array, n, header)[self.rows : self.rows + n]
+                _copy_into(values, array)
+            if check:
+                try:
+                    check_column_values(spec, array, values)
+                except SchemaError:
+                    return False
+        return True
+
+    def _reserve(self, name: str, column: pa.Array | pa.ChunkedArray, n: int, header: BatchHeader) -> np.ndarray:
+        """The array for column ``name`` (shaped and typed like ``column``) with room for ``n`` more rows."""
+        array = self._arrays.get(name)
+        if array is not None and len(array) >= self.rows + n:
+            return array
+        if array is None:
+            capacity = max(self.rows + n, self.capacity_bytes // _row_bytes(header))
+        else:
+            capacity = max(self.rows + n, 2 * len(array))
+        kind = column.type
+        width = (kind.list_size,) if pa.types.is_fixed_size_list(kind) else ()
+        dtype = (kind.value_type if width else kind).to_pandas_dtype()
+        try:  # virtual memory: only the pages written to count
+            grown = np.empty((capacity, *width), dtype)
+        except MemoryError:  # a hint far above what is needed (e.g. one collector of many): grow instead
+            grown = np.empty((self.rows + n, *width), dtype)
+        if array is not None:
+            grown[: self.rows] = array[: self.rows]
+        self._arrays[name] = grown
+        return grown
+
+    def end_segment(self) -> None:
+        """A segment is done: raise if a column's widths differed inside it."""
+        for name in self.fields:
+            widths = self._segment_widths.get(name)
+            if widths is None:
+                continue
+            if len(widths) > 1:
+                raise ArchiveError(_widths_error(name, widths))
+            self._run_widths[name] |= widths
+            widths.clear()
+
+    def result(self) -> dict[str, np.ndarray]:
+        """name -> the whole column; raises if a column's widths differed between segments."""
+        for name in self.fields:
+            if name in self._run_widths and len(self._run_widths[name]) > 1:
+                raise ArchiveError(_widths_error(name, self._run_widths[name]))
+        if not self.batches:
+            return {name: _empty(name) for name in self.fields}
+        per_batch = {
+            "collector_id": lambda: np.array(self._ids),
+            "seq": lambda: np.array(self._seqs, np.int64),
+            "log_time_ns": lambda: np.array(self._log_times, np.int64),
+        }
+        out: dict[str, np.ndarray] = {}
+        for name in self.fields:
+            if name in per_batch:
+                out[name] = np.repeat(per_batch[name](), self._counts)
             else:
-                parts[name].append(_owned_numpy(combined))
-        arrays.clear()
+                array = self._arrays[name]
+                array.resize((self.rows, *array.shape[1:]), refcheck=False)  # in place: no copy, owned
+                out[name] = array
+        return out
 
 
-def _owned_numpy(array: pa.Array) -> np.ndarray:
-    """Writable numpy array over a freshly concatenated Arrow array: ``(n,)`` or ``(n, width)``."""
-    n = len(array)
-    if isinstance(array, pa.FixedSizeListArray):
-        width = array.type.list_size
-        return _owned_flat(array.values, n * width).reshape(n, width)
-    return _owned_flat(array, n)
-
-
-def _owned_flat(array: pa.Array, count: int) -> np.ndarray:
-    buffers = array.buffers()
-    if (
-        pa.types.is_boolean(array.type) or array.offset or array.null_count or count == 0
-        or len(buffers) != 2 or buffers[1] is None or not buffers[1].is_mutable
-    ):
-        return np.array(array.to_numpy(zero_copy_only=False)[:count])
-    return np.frombuffer(buffers[1], dtype=array.type.to_pandas_dtype(), count=count)
+def _widths_error(name: str, widths: set[int]) -> str:
+    return f"column {name!r} has different widths across batches: {sorted(widths)}; filter by collector"
 
 
 def _empty(name: str) -> np.ndarray:
@@ -505,10 +750,10 @@ def _empty(name: str) -> np.ndarray:
         return np.zeros(0, dtype="<U1")
     if name in ("seq", "log_time_ns"):
         return np.zeros(0, np.int64)
-    field = FIELDS_BY_NAME[name]
-    if field.width is None:
-        return np.zeros(0, dtype=field.dtype)
-    return np.zeros((0, field.width if isinstance(field.width, int) else 0), dtype=field.dtype)
+    spec = FIELDS_BY_NAME[name]
+    if spec.width is None:
+        return np.zeros(0, dtype=spec.dtype)
+    return np.zeros((0, spec.width if isinstance(spec.width, int) else 0), dtype=spec.dtype)
 
 
 # ------------------------------------------------------------------------------------ splits
