@@ -372,14 +372,19 @@ class Run:
         decoder = decode if validate else _trusted_decode
         good = _Batches(chunk.segment)
         for message in chunk.messages:
-            try:
-                header, batch = decoder(message.data)
-            except SchemaError as exc:
-                if self.strict:
-                    raise ArchiveError(f"{chunk.segment.name}: stored batch does not decode: {exc}") from None
-                continue
-            good.append(message, header, batch)
+            decoded = self._decode(decoder, chunk.segment, message.data)
+            if decoded is not None:
+                good.append(message, *decoded)
         return good
+
+    def _decode(self, decoder: Any, segment: Path, data: bytes) -> tuple[BatchHeader, pa.RecordBatch] | None:
+        """``decoder(data)``; a :class:`SchemaError` raises :class:`ArchiveError` when strict, else None."""
+        try:
+            return decoder(data)
+        except SchemaError as exc:
+            if self.strict:
+                raise ArchiveError(f"{segment.name}: stored batch does not decode: {exc}") from None
+            return None
 
     def iter_batch_records(
         self, collectors: Iterable[str] | None = None, *, validate: bool = True
@@ -391,13 +396,9 @@ class Run:
         """
         decoder = decode if validate else _trusted_decode
         for segment, _, message in self.iter_raw(("tx",), collectors):
-            try:
-                header, batch = decoder(message.data)
-            except SchemaError as exc:
-                if self.strict:
-                    raise ArchiveError(f"{segment.name}: stored batch does not decode: {exc}") from None
-                continue
-            yield BatchRecord(segment, header, batch, message.log_time, message.publish_time)
+            decoded = self._decode(decoder, segment, message.data)
+            if decoded is not None:
+                yield BatchRecord(segment, *decoded, message.log_time, message.publish_time)
 
     def episodes(self, collectors: Iterable[str] | None = None) -> pa.Table:
         """One row per episode ``(collector_id, episode_id)`` seen in the batches, sorted by both.
