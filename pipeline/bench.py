@@ -13,6 +13,7 @@ import sys
 BENCHES: dict[str, str] = {
     "sim": "pipeline.sim.bench:main",
     "pipeline": "pipeline.bench_pipeline:main",
+    "load": "pipeline.bench_load:main",
     "ppo": "learners.ppo.bench:main",
     "dynamics": "learners.models.bench:main",
     "planner": "planners.bench:main",

@@ -15,7 +15,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("pipeline.demo:main", "run the whole pipeline at demo scale"),
     "sim": ("pipeline.sim.cli:main", "step the Go1 simulation with a policy and print a summary"),
-    "bench": ("pipeline.bench:main", "run a benchmark (sim, pipeline, ppo, dynamics, planner); JSON lines"),
+    "bench": ("pipeline.bench:main", "run a benchmark (sim, pipeline, load, ppo, dynamics, planner); JSON lines"),
     "router": ("pipeline.bus_cli:router_main", "run a Zenoh router for multi-host runs"),
     "collect": ("collectors.main:main", "run a collector: Go1 rollouts published over Zenoh"),
     "record": ("pipeline.recorder:main", "record transition batches from Zenoh into MCAP segments"),
