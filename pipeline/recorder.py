@@ -769,7 +769,12 @@ class Recorder:
                         self.stage.error = err
                 now = time.monotonic()
                 if now >= next_flush:
-                    self.stage.submit("maybe_flush")
+                    try:
+                        self.stage.submit("maybe_flush")
+                    except BaseException:
+                        if self.stage.error is None:
+                            raise
+                        # else the writer thread failed since the last look: reported just below
                     next_flush = now + min(0.1, cfg.flush_s / 4)
                 if self.stage.error is not None:
                     self.exit_reason = "write_error"

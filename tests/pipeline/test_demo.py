@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from pipeline.demo import PLAN_VARIANTS
 from pipeline.rerun_robot import read_entities
 
 
@@ -43,7 +44,7 @@ def test_smoke_demo_end_to_end(tmp_path: Path) -> None:
     cells = [c.strip() for c in planner_rows[0].strip("|").split("|")]
     assert all(float(c) >= 0 for c in cells[3:])
     # the traces open with Rerun's own reader and hold the robot, plan and plots
-    assert len(summary["traces"]) == 6
+    assert len(summary["traces"]) == len(PLAN_VARIANTS)
     entities = read_entities(run / "plan" / "lnn_fd.rrd")
     assert {"world/robot/trunk", "world/floor", "world/trail", "plots/hz"} <= entities
     assert any(e.startswith("plots/velocity/") for e in entities)
