@@ -27,7 +27,7 @@ from typing import Any, Literal
 
 import psutil
 
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import entry_point, last_json_line, parse
 from pipeline.errors import UserError
 
 
@@ -63,22 +63,6 @@ def _sample_rss(pid: int, stop: threading.Event, peak: list[int]) -> None:
         stop.wait(0.1)
 
 
-def _last_json(path: Path) -> dict[str, Any] | None:
-    """The last JSON object line of a log file."""
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return None
-    for line in reversed(lines):
-        try:
-            value = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(value, dict):
-            return value
-    return None
-
-
 def run_load(cfg: LoadBenchConfig, out: Path) -> dict[str, Any]:
     """Run ``loco launch`` with ``cfg`` under ``out`` and measure it; returns the JSON record."""
     run_id = "load"
@@ -106,7 +90,7 @@ def run_load(cfg: LoadBenchConfig, out: Path) -> dict[str, Any]:
     run_dir = out / run_id
     published = batches = 0
     for i in range(cfg.collectors):
-        done = _last_json(run_dir / "logs" / f"c{i}.out") or {}
+        done = last_json_line(run_dir / "logs" / f"c{i}.out") or {}
         published += int(done.get("transitions", 0))
         batches += int(done.get("batches", 0))
     manifest = json.loads((run_dir / "manifest.json").read_text())

@@ -12,9 +12,7 @@ Example::
 
 from __future__ import annotations
 
-import faulthandler
 import json
-import signal
 import sys
 import threading
 import time
@@ -24,7 +22,7 @@ from typing import Annotated
 import tyro
 
 from pipeline.bus import ROUTER_DEFAULTS, BusConfig, open_session
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import entry_point, parse, stop_on_signals
 
 
 @dataclass(frozen=True)
@@ -63,14 +61,7 @@ def session_config_json(cfg: RouterConfig) -> str:
 def router_main(argv: list[str]) -> int:
     """``loco router``: run until SIGINT / SIGTERM."""
     cfg = parse(RouterConfig, argv, "loco router", description=__doc__.split("\n\n")[0])
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>` dumps stacks
-    stop = threading.Event()
-
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    stop = stop_on_signals()
     print(json.dumps(run_router(cfg, stop)), flush=True)
     return 0
 

@@ -29,7 +29,7 @@ from typing import IO, Any, Literal
 
 from collectors.policies import PolicyKind
 from pipeline.bus import free_port, tcp_endpoint
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import entry_point, last_json_line, parse
 from pipeline.errors import UserError
 from schemas import ID_PATTERN, RunManifest, SchemaError
 
@@ -86,18 +86,7 @@ class Child:
 
     def last_json(self) -> dict[str, Any] | None:
         """The last JSON object line the child printed on stdout."""
-        try:
-            lines = self.out_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return None
-        for line in reversed(lines):
-            try:
-                value = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(value, dict):
-                return value
-        return None
+        return last_json_line(self.out_path)
 
 
 def spawn(name: str, args: list[str], log_dir: Path) -> Child:

@@ -57,11 +57,9 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import faulthandler
 import json
 import os
 import queue
-import signal
 import subprocess
 import sys
 import threading
@@ -75,7 +73,7 @@ import tyro
 
 from pipeline.archive.errors import ArchiveWriteError
 from pipeline.bus import BusConfig, ack_key, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import entry_point, parse, stop_on_signals
 from pipeline.errors import UserError
 from schemas import ID_PATTERN, CollectorAccount, RunManifest, SchemaError, decode, decode_event
 
@@ -896,15 +894,7 @@ def _git_rev() -> str:
 def main(argv: list[str]) -> int:
     """``loco record``: prints a JSON line when subscribed and a JSON summary when done."""
     cfg = parse(RecordConfig, argv, "loco record", description=__doc__.split("\n\n")[0])
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>` dumps stacks
-    stop = threading.Event()
-
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    summary = Recorder(cfg, stop).run()
+    summary = Recorder(cfg, stop_on_signals()).run()
     print(json.dumps(summary), flush=True)
     return 1 if summary["exit"] == "write_error" else 0
 
