@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,17 +18,11 @@ from tests.pipeline.test_recorder_harness import (
     Procs,
     collector_args,
     mcap_seqs,
-    procs_in,
     read_manifest,
     recorder_args,
     start_router,
     wait_for,
 )
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Procs]:
-    yield from procs_in(tmp_path)
 
 
 @pytest.mark.timeout(90)

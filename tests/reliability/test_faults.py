@@ -22,17 +22,11 @@ from tests.pipeline.test_recorder_harness import (
     Procs,
     collector_args,
     mcap_seqs,
-    procs_in,
     read_manifest,
     recorder_args,
     start_router,
     wait_for,
 )
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Procs]:
-    yield from procs_in(tmp_path)
 
 
 def _mount_tmpfs(path: Path, size: str) -> bool:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import psutil
@@ -18,7 +17,6 @@ from tests.pipeline.test_recorder_harness import (
     Procs,
     collector_args,
     mcap_seqs,
-    procs_in,
     read_manifest,
     recorder_args,
     start_router,
@@ -27,11 +25,6 @@ from tests.pipeline.test_recorder_harness import (
 
 N_COLLECTORS = 8
 RSS_LIMIT_MB = 600
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Procs]:
-    yield from procs_in(tmp_path)
 
 
 def _sample_rss(pid: int, stop: threading.Event, peak: list[int]) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.pipeline.test_recorder_harness import Procs, mcap_seqs, procs_in, read_manifest, wait_for
+from tests.pipeline.test_recorder_harness import Procs, mcap_seqs, read_manifest, wait_for
 from tests.reliability.netns import Hosts, netns_unavailable, start_in, write_lease_config
 
 WHY = netns_unavailable()
@@ -25,11 +25,6 @@ MODE = "client"
 REGIONS = {"router": ("--south-regions", "rec", "col"), "recorder": ("--region", "rec"),
            "collectors": ("--region", "col")}
 _counter = [0]
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Procs]:
-    yield from procs_in(tmp_path)
 
 
 @pytest.fixture
