@@ -120,6 +120,18 @@ def _fig_dynamics_loss(curves: dict[str, list[list[dict[str, float]]]], path: Pa
     return drawn
 
 
+def _save(fig: Any, ax: Any, path: Path, title: str, grid: bool = False) -> bool:
+    """Title, optional log-friendly grid, legend; write ``path`` (PNG, 120 dpi) and close. Returns True."""
+    ax.set_title(title)
+    if grid:
+        ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
 def _fig_prediction_error(kstep: list[dict[str, Any]], path: Path) -> bool:
     by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
     for row in kstep:
@@ -137,13 +149,7 @@ def _fig_prediction_error(kstep: list[dict[str, Any]], path: Path) -> bool:
     ax.set_yscale("log")
     ax.set_xlabel("prediction horizon k (steps of 0.02 s)")
     ax.set_ylabel("base position error (m)")
-    ax.set_title("Open-loop prediction error on held-out episodes")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return True
+    return _save(fig, ax, path, "Open-loop prediction error on held-out episodes", grid=True)
 
 
 def _fig_candles(plans: dict[str, dict[str, Any]], path: Path) -> bool:
@@ -162,12 +168,7 @@ def _fig_candles(plans: dict[str, dict[str, Any]], path: Path) -> bool:
     ax.axhline(50.0, color="gray", linestyle="--", linewidth=1, label="50 Hz (ctrl_dt)")
     ax.set_yscale("log")
     ax.set_ylabel("controller frequency (Hz)")
-    ax.set_title("Controller frequency per step (min, quartiles, max)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return True
+    return _save(fig, ax, path, "Controller frequency per step (min, quartiles, max)")
 
 
 def _fig_sample_efficiency(rows: list[dict[str, Any]], path: Path) -> bool:
@@ -187,13 +188,7 @@ def _fig_sample_efficiency(rows: list[dict[str, Any]], path: Path) -> bool:
     ax.set_yscale("log")
     ax.set_xlabel("training transitions")
     ax.set_ylabel("one-step test error (normalised)")
-    ax.set_title("Sample efficiency")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return True
+    return _save(fig, ax, path, "Sample efficiency", grid=True)
 
 
 def _fig_tracking(records: dict[str, dict[str, Any]], path: Path) -> bool:
@@ -207,12 +202,7 @@ def _fig_tracking(records: dict[str, dict[str, Any]], path: Path) -> bool:
     ax.bar(x - 0.2, lin, width=0.4, label="linear velocity RMSE (m/s)")
     ax.bar(x + 0.2, yaw, width=0.4, label="yaw-rate RMSE (rad/s)")
     ax.set_xticks(x, names)
-    ax.set_title("Closed-loop tracking per variant")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return True
+    return _save(fig, ax, path, "Closed-loop tracking per variant")
 
 
 def _git_rev() -> str:
