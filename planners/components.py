@@ -211,6 +211,16 @@ class ZeroValue:
         return q.new_zeros(q.shape[0])
 
 
+def noisy_policy_actions(
+    policy: PolicyFn, obs: Tensor, noise_std: float, generator: torch.Generator, bounds: tuple[float, float]
+) -> Tensor:
+    """π(obs) + Gaussian noise (row 0 noiseless), clipped to ``bounds``. (P, obs_dim) -> (P, 12) float32."""
+    a = policy(obs).to(torch.float32)
+    noise = torch.randn(a.shape, generator=generator) * noise_std
+    noise[0] = 0.0
+    return (a + noise).clamp(*bounds)
+
+
 def fallen(q: Tensor, max_tilt: float = 1.0, min_height: float = 0.12) -> Tensor:
     """The env's fall test on canonical states: tilt > ``max_tilt`` or height < ``min_height``. (S,) bool."""
     tilt = torch.arccos((q[:, 3].cos() * q[:, 4].cos()).clamp(-1.0, 1.0))

@@ -20,7 +20,7 @@ from torch import Tensor
 from learners.canonical import heading_origin, to_heading_frame
 from pipeline import go1_constants as go1
 from pipeline.sim.state import mujoco_to_generalized
-from planners.components import ObsLayout, PolicyFn, RewardFn, TrackingReward, fallen
+from planners.components import ObsLayout, PolicyFn, RewardFn, TrackingReward, fallen, noisy_policy_actions
 from planners.mppi import Rollout
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -169,10 +169,8 @@ class MujocoWorld:
         actions, out = [], []
         for _ in range(horizon):
             q, qd = self._canonical(root, states)
-            a = self.policy(self.layout.build(q, qd, prev, command, phase)).to(torch.float32)
-            noise = torch.randn(a.shape, generator=generator) * noise_std
-            noise[0] = 0.0
-            a = (a + noise).clamp(*bounds)
+            a = noisy_policy_actions(self.policy, self.layout.build(q, qd, prev, command, phase), noise_std,
+                                     generator, bounds)
             states = self._simulate(states, a.double().numpy()[:, None])[:, 0]
             actions.append(a)
             out.append(states)

@@ -38,6 +38,7 @@ from planners.components import (
     ZeroValue,
     base_from_com,
     fallen,
+    noisy_policy_actions,
 )
 from planners.mppi import Rollout
 
@@ -260,12 +261,9 @@ class LearnedWorld:
     def _policy_actions(
         self, obs: Tensor, noise_std: float, generator: torch.Generator, bounds: tuple[float, float]
     ) -> Tensor:
-        """π(obs) + Gaussian noise (row 0 noiseless), clipped to ``bounds``. (P, obs_dim) -> (P, 12)."""
+        """:func:`noisy_policy_actions` of the world's policy. (P, obs_dim) -> (P, 12)."""
         assert self.policy is not None
-        a = self.policy(obs).to(torch.float32)
-        noise = torch.randn(a.shape, generator=generator) * noise_std
-        noise[0] = 0.0
-        return (a + noise).clamp(*bounds)
+        return noisy_policy_actions(self.policy, obs, noise_std, generator, bounds)
 
     @torch.no_grad()
     def policy_rollout(
