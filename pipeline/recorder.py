@@ -752,6 +752,7 @@ class Recorder:
                     item = items.queue.get(timeout=0.05)
                 except queue.Empty:
                     item = None
+                now = time.monotonic()
                 try:
                     if item is not None:
                         self._handle(item)
@@ -760,20 +761,15 @@ class Recorder:
                                 self._handle(items.queue.get_nowait())
                             except queue.Empty:
                                 break
-                except Exception as err:
+                    now = time.monotonic()
+                    if now >= next_flush:
+                        next_flush = now + min(0.1, cfg.flush_s / 4)
+                        self.stage.submit("maybe_flush")
+                except Exception as err:  # submit() re-raises the writer thread's error
                     if self.stage.error is None and not isinstance(err, OSError | ArchiveWriteError):
                         raise
                     if self.stage.error is None:  # a write error seen here before the writer thread said so
                         self.stage.error = err
-                now = time.monotonic()
-                if now >= next_flush:
-                    try:
-                        self.stage.submit("maybe_flush")
-                    except BaseException:
-                        if self.stage.error is None:
-                            raise
-                        # else the writer thread failed since the last look: reported just below
-                    next_flush = now + min(0.1, cfg.flush_s / 4)
                 if self.stage.error is not None:
                     self.exit_reason = "write_error"
                     self._error(f"writing stopped: {self.stage.error}")
