@@ -15,7 +15,9 @@ Printed (one JSON line):
   into a bare ``mcap.Writer`` with the same compression and chunk size, in this run
   (:func:`pipeline.archive.bench.raw_mcap_write_rate`); ``write_ratio`` = recorder / raw.
 * ``read_mb_per_s`` / ``raw_read_mb_per_s`` / ``read_ratio``: the recording read back into tensors
-  versus a bare chunk read of the same files (:func:`pipeline.archive.bench.read_rates`).
+  versus the ``mcap`` library's reader over the same files (every message's bytes, nothing decoded);
+  ``floor_read_mb_per_s`` / ``floor_ratio``: versus a bare chunk read + decompress, the least any
+  reader pays (:func:`pipeline.archive.bench.read_rates`).
 
 Targets: recorder >= 200000 transitions/s with lost = 0, write_ratio >= 0.5, read_ratio >= 0.5.
 """
@@ -217,6 +219,8 @@ def run_bench(cfg: PipelineBenchConfig, out_dir: Path) -> dict[str, Any]:
         "read_mb_per_s": round(rates.archive_mb_per_s, 1),
         "raw_read_mb_per_s": round(rates.raw_mb_per_s, 1),
         "read_ratio": round(rates.ratio, 3),
+        "floor_read_mb_per_s": round(rates.floor_mb_per_s, 1),
+        "floor_ratio": round(rates.floor_ratio, 3),
     }
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import IO, NamedTuple
 
 import lz4.frame
+import pyarrow as pa
 import zstandard
 from isal.isal_zlib import crc32  # zlib's CRC-32, ~6x faster (ISA-L): the read path's biggest fixed cost
 from mcap.data_stream import ReadDataStream
@@ -158,25 +159,50 @@ def _stream(body: bytes | memoryview) -> ReadDataStream:
 
 _LOCAL = threading.local()  # a zstd decompression context per thread (they are not thread-safe)
 
+#: Arrow's codecs (C++, GIL released, output from Arrow's memory pool, which reuses its pages): on
+#: 4-7 MiB chunks lz4 decompresses ~3x faster than ``lz4.frame.decompress`` (which also copies its
+#: output once more into a ``bytes``) and zstd ~1.4x faster than ``zstandard`` (`loco bench pipeline`).
+#: Both need the exact decompressed size up front, which the chunk header gives.
+_ARROW_CODECS = {"lz4": pa.Codec("lz4"), "zstd": pa.Codec("zstd")}
+_LZ4_MAGIC = 0x184D2204
 
-def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview:
-    if compression == "zstd":
-        dctx = getattr(_LOCAL, "dctx", None)
-        if dctx is None:
-            dctx = _LOCAL.dctx = zstandard.ZstdDecompressor()
-        try:
-            out = dctx.decompress(data, max_output_size=size)
-        except zstandard.ZstdError as exc:
-            raise _Corrupt(f"zstd: {exc}") from None
-    elif compression == "lz4":
-        try:
-            out = lz4.frame.decompress(data)
-        except RuntimeError as exc:
-            raise _Corrupt(f"lz4: {exc}") from None
-    elif compression == "":
-        out = data
-    else:
-        raise _Corrupt(f"unsupported chunk compression {compression!r}")
+
+def _lz4_content_size(data: memoryview) -> int | None:
+    """The content size in an LZ4 frame header (``None`` if the frame does not store one)."""
+    if len(data) < 15 or _U32.unpack_from(data, 0)[0] != _LZ4_MAGIC:
+        raise _Corrupt("lz4: not an LZ4 frame")
+    flags = data[4]
+    if flags >> 6 != 1:
+        raise _Corrupt(f"lz4: unknown frame version {flags >> 6}")
+    return _U64.unpack_from(data, 6)[0] if flags & 0x08 else None
+
+
+def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview | pa.Buffer:
+    """Chunk records ``data`` decompressed to exactly ``size`` bytes (the chunk header's), else
+    :class:`_Corrupt`. lz4 frames that do not store their size (other writers) and zstd when Arrow
+    refuses take the Python libraries, which find the size themselves."""
+    try:
+        if compression == "lz4":
+            stored = _lz4_content_size(data)
+            if stored is not None and stored != size:
+                raise _Corrupt(f"chunk decompressed to {stored} bytes, header says {size}")
+            out = _ARROW_CODECS["lz4"].decompress(data, size) if stored is not None else lz4.frame.decompress(data)
+        elif compression == "zstd":
+            try:
+                out = _ARROW_CODECS["zstd"].decompress(data, size)
+            except (OSError, pa.ArrowException):  # e.g. a size mismatch: let zstandard say which
+                dctx = getattr(_LOCAL, "dctx", None)
+                if dctx is None:
+                    dctx = _LOCAL.dctx = zstandard.ZstdDecompressor()
+                out = dctx.decompress(data, max_output_size=size)
+        elif compression == "":
+            out = data
+        else:
+            raise _Corrupt(f"unsupported chunk compression {compression!r}")
+    except zstandard.ZstdError as exc:
+        raise _Corrupt(f"zstd: {exc}") from None
+    except (RuntimeError, OSError, pa.ArrowException) as exc:  # lz4.frame: RuntimeError; Arrow: OSError
+        raise _Corrupt(f"{compression}: {exc}") from None
     if len(out) != size:
         raise _Corrupt(f"chunk decompressed to {len(out)} bytes, header says {size}")
     return out
@@ -197,15 +223,35 @@ def _parse_chunk_head(body: memoryview) -> tuple[str, memoryview, int, int]:
     return compression, body[pos : pos + length], size, crc
 
 
+def _read_chunk_body(f: IO[bytes], length: int) -> memoryview:
+    """The next ``length`` bytes of ``f`` (a chunk record body) in this thread's scratch buffer, reused
+    from chunk to chunk: a fresh 4-8 MiB ``bytes`` per chunk costs more in page faults than the read
+    itself. The view is valid until the next call in this thread, so a chunk must be decompressed
+    (or, uncompressed, copied: see :func:`_chunk_records`) before the next is read. Raises
+    :class:`_Corrupt` if the file ends first."""
+    scratch: bytearray | None = getattr(_LOCAL, "scratch", None)
+    if scratch is None or len(scratch) < length:
+        scratch = _LOCAL.scratch = bytearray(max(length, 1 << 20))
+    view = memoryview(scratch)[:length]
+    got = f.readinto(view)  # type: ignore[attr-defined]
+    if got != length:
+        raise _Corrupt(f"chunk record cut off ({got} of {length} bytes)")
+    return view
+
+
 def _chunk_records(
-    body: memoryview, validate_crc: bool, stats: ChunkStats
+    body: memoryview, validate_crc: bool, stats: ChunkStats, *, borrowed: bool = False
 ) -> list[Schema | Channel | RawMessage]:
-    """Decompress and parse one chunk record body: all of it or :class:`_Corrupt`."""
+    """Decompress and parse one chunk record body: all of it or :class:`_Corrupt`. ``borrowed``: the
+    body is a scratch buffer (:func:`_read_chunk_body`) that the messages must not point into, so an
+    uncompressed chunk's records are copied out first."""
     try:
         compression, packed, size, crc = _parse_chunk_head(body)
         if size > _MAX_RECORD:
             raise _Corrupt(f"chunk claims {size} uncompressed bytes")
         raw = memoryview(_decompress(compression, packed, size))
+        if borrowed and not compression:
+            raw = memoryview(raw.tobytes())
         if validate_crc and crc and crc32(raw) != crc:
             raise _Corrupt("chunk CRC mismatch")
         out: list[Schema | Channel | RawMessage] = []
@@ -457,7 +503,11 @@ class SegmentReader:
             return None  # messages outside chunks: only a scan finds them
         return summary
 
-    def _read_record_at(self, f: IO[bytes], offset: int, size: int, want: int) -> memoryview:
+    def _read_record_at(
+        self, f: IO[bytes], offset: int, size: int, want: int, *, scratch: bool = False
+    ) -> memoryview:
+        """The body of the ``want`` record at ``offset`` (``scratch``: in :func:`_read_chunk_body`'s
+        buffer)."""
         f.seek(offset)
         head = f.read(_REC.size)
         if len(head) < _REC.size:
@@ -465,7 +515,7 @@ class SegmentReader:
         opcode, length = _REC.unpack(head)
         if opcode != want or length > size - offset - _REC.size:
             raise _Corrupt(f"index points at a bad {_opname(want)} record (byte {offset})")
-        return memoryview(f.read(length))
+        return _read_chunk_body(f, length) if scratch else memoryview(f.read(length))
 
     def _read_indexed(self, f: IO[bytes], size: int, summary: _Summary) -> Iterator[Record]:
         self.statistics = summary.statistics
@@ -498,8 +548,8 @@ class SegmentReader:
         indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
 
         def load(index: ChunkIndex) -> list[Schema | Channel | RawMessage]:
-            body = self._read_record_at(f, index.chunk_start_offset, size, Opcode.CHUNK)
-            return _chunk_records(body, self.validate_crcs, self.chunk_stats)
+            body = self._read_record_at(f, index.chunk_start_offset, size, Opcode.CHUNK, scratch=True)
+            return _chunk_records(body, self.validate_crcs, self.chunk_stats, borrowed=True)
 
         # Read-ahead: one worker thread reads and decompresses the next chunks (zstd, file reads and
         # crc32 release the GIL) while the caller decodes the current one. It is the only user of ``f``
@@ -562,9 +612,9 @@ class SegmentReader:
                 break
             try:
                 if opcode == Opcode.CHUNK:
-                    body = memoryview(f.read(length))
+                    body = _read_chunk_body(f, length)
                     try:
-                        records = _chunk_records(body, self.validate_crcs, self.chunk_stats)
+                        records = _chunk_records(body, self.validate_crcs, self.chunk_stats, borrowed=True)
                     except _Corrupt as exc:
                         self._bad_chunk(size, pos, length, str(exc), indexed=False)
                         records = []
@@ -669,7 +719,7 @@ def uncompressed_size(path: Path | str) -> int | None:
     return sum(index.uncompressed_size for index in summary.chunk_indexes)
 
 
-def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview]:
+def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview | pa.Buffer]:
     """Decompressed chunk contents of a segment, in file order, without parsing them (the "raw read"
     baseline of :func:`pipeline.archive.bench.read_rates`). Stops quietly at a cut record."""
     with open(path, "rb") as f:
@@ -680,8 +730,9 @@ def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview]:
             if length > size - pos - _REC.size or opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 return
             if opcode == Opcode.CHUNK:
-                compression, data, usize, _ = _parse_chunk_head(memoryview(f.read(length)))
-                yield _decompress(compression, data, usize)
+                compression, data, usize, _ = _parse_chunk_head(_read_chunk_body(f, length))
+                out = _decompress(compression, data, usize)
+                yield out if compression else bytes(out)  # an uncompressed chunk: out of the scratch
             else:
                 f.seek(length, io.SEEK_CUR)
             pos += _REC.size + length

@@ -133,4 +133,6 @@ def test_bench_functions_report_positive_rates(tmp_path: Path) -> None:
     assert bench.archive_write_rate(payloads, directory=tmp_path) > 0
     write_synthetic_run(tmp_path / "run", "run", batches=3)
     rates = bench.read_rates(tmp_path / "run", repeats=1)
-    assert rates.archive_mb_per_s > 0 and rates.raw_mb_per_s > 0 and rates.ratio > 0
+    assert rates.archive_mb_per_s > 0 and rates.raw_mb_per_s > 0 and rates.floor_mb_per_s > 0
+    assert rates.ratio == rates.archive_mb_per_s / rates.raw_mb_per_s
+    assert rates.floor_ratio == rates.archive_mb_per_s / rates.floor_mb_per_s

@@ -82,8 +82,9 @@ def test_bench_pipeline_prints_the_fields(tmp_path: Path) -> None:
     assert record["bench"] == "pipeline" and record["lost"] == 0 and record["batches"] == 8
     assert record["transitions"] == 8 * 256 and record["duplicates"] == 0 and record["quarantined"] == 0
     for name in ("recorder_transitions_per_s", "raw_mcap_write_transitions_per_s", "read_mb_per_s",
-                 "raw_read_mb_per_s"):
+                 "raw_read_mb_per_s", "floor_read_mb_per_s"):
         assert record[name] > 0, name
     assert record["write_ratio"] == pytest.approx(
         record["recorder_transitions_per_s"] / record["raw_mcap_write_transitions_per_s"], rel=0.01)
     assert record["read_ratio"] == pytest.approx(record["read_mb_per_s"] / record["raw_read_mb_per_s"], abs=2e-3)
+    assert record["floor_ratio"] == pytest.approx(record["read_mb_per_s"] / record["floor_read_mb_per_s"], abs=2e-3)
