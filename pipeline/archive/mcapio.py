@@ -223,6 +223,9 @@ def _parse_chunk_head(body: memoryview) -> tuple[str, memoryview, int, int]:
     return compression, body[pos : pos + length], size, crc
 
 
+_MAX_SCRATCH = 64 << 20  # bytes of chunk record a thread keeps a scratch buffer for
+
+
 def _read_chunk_body(f: IO[bytes], length: int) -> memoryview:
     """The next ``length`` bytes of ``f`` (a chunk record body) in this thread's scratch buffer, reused
     from chunk to chunk: a fresh 4-8 MiB ``bytes`` per chunk costs more in page faults than the read
@@ -231,7 +234,9 @@ def _read_chunk_body(f: IO[bytes], length: int) -> memoryview:
     :class:`_Corrupt` if the file ends first."""
     scratch: bytearray | None = getattr(_LOCAL, "scratch", None)
     if scratch is None or len(scratch) < length:
-        scratch = _LOCAL.scratch = bytearray(max(length, 1 << 20))
+        scratch = bytearray(max(length, 1 << 20))
+        if length <= _MAX_SCRATCH:  # an outsized chunk gets a buffer of its own, not kept
+            _LOCAL.scratch = scratch
     view = memoryview(scratch)[:length]
     got = f.readinto(view)  # type: ignore[attr-defined]
     if got != length:
