@@ -157,7 +157,7 @@ def _stream(body: bytes | memoryview) -> ReadDataStream:
     return ReadDataStream(io.BytesIO(bytes(body)))
 
 
-_LOCAL = threading.local()  # a zstd decompression context per thread (they are not thread-safe)
+_LOCAL = threading.local()  # per thread: a zstd context (not thread-safe) and the chunk scratch buffer
 
 #: Arrow's codecs (C++, GIL released, output from Arrow's memory pool, which reuses its pages): on
 #: 4-7 MiB chunks lz4 decompresses ~3x faster than ``lz4.frame.decompress`` (which also copies its
@@ -180,7 +180,8 @@ def _lz4_content_size(data: memoryview) -> int | None:
 def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview | pa.Buffer:
     """Chunk records ``data`` decompressed to exactly ``size`` bytes (the chunk header's), else
     :class:`_Corrupt`. lz4 frames that do not store their size (other writers) and zstd when Arrow
-    refuses take the Python libraries, which find the size themselves."""
+    refuses take the Python libraries, which find the size themselves. ``data`` lives in the scratch
+    buffer of :func:`_read_chunk_body`, so uncompressed records are copied out of it."""
     try:
         if compression == "lz4":
             stored = _lz4_content_size(data)
@@ -196,7 +197,7 @@ def _decompress(compression: str, data: memoryview, size: int) -> bytes | memory
                     dctx = _LOCAL.dctx = zstandard.ZstdDecompressor()
                 out = dctx.decompress(data, max_output_size=size)
         elif compression == "":
-            out = data
+            out = data.tobytes()
         else:
             raise _Corrupt(f"unsupported chunk compression {compression!r}")
     except zstandard.ZstdError as exc:
@@ -230,7 +231,7 @@ def _read_chunk_body(f: IO[bytes], length: int) -> memoryview:
     """The next ``length`` bytes of ``f`` (a chunk record body) in this thread's scratch buffer, reused
     from chunk to chunk: a fresh 4-8 MiB ``bytes`` per chunk costs more in page faults than the read
     itself. The view is valid until the next call in this thread, so a chunk must be decompressed
-    (or, uncompressed, copied: see :func:`_chunk_records`) before the next is read. Raises
+    (:func:`_decompress`, which copies uncompressed records out) before the next is read. Raises
     :class:`_Corrupt` if the file ends first."""
     scratch: bytearray | None = getattr(_LOCAL, "scratch", None)
     if scratch is None or len(scratch) < length:
@@ -245,18 +246,15 @@ def _read_chunk_body(f: IO[bytes], length: int) -> memoryview:
 
 
 def _chunk_records(
-    body: memoryview, validate_crc: bool, stats: ChunkStats, *, borrowed: bool = False
+    body: memoryview, validate_crc: bool, stats: ChunkStats
 ) -> list[Schema | Channel | RawMessage]:
-    """Decompress and parse one chunk record body: all of it or :class:`_Corrupt`. ``borrowed``: the
-    body is a scratch buffer (:func:`_read_chunk_body`) that the messages must not point into, so an
-    uncompressed chunk's records are copied out first."""
+    """Decompress and parse one chunk record body (read by :func:`_read_chunk_body`): all of it or
+    :class:`_Corrupt`."""
     try:
         compression, packed, size, crc = _parse_chunk_head(body)
         if size > _MAX_RECORD:
             raise _Corrupt(f"chunk claims {size} uncompressed bytes")
         raw = memoryview(_decompress(compression, packed, size))
-        if borrowed and not compression:
-            raw = memoryview(raw.tobytes())
         if validate_crc and crc and crc32(raw) != crc:
             raise _Corrupt("chunk CRC mismatch")
         out: list[Schema | Channel | RawMessage] = []
@@ -511,8 +509,8 @@ class SegmentReader:
     def _read_record_at(
         self, f: IO[bytes], offset: int, size: int, want: int, *, scratch: bool = False
     ) -> memoryview:
-        """The body of the ``want`` record at ``offset`` (``scratch``: in :func:`_read_chunk_body`'s
-        buffer)."""
+        """The body of the ``want`` record at ``offset`` (``scratch``: a chunk, in
+        :func:`_read_chunk_body`'s buffer)."""
         f.seek(offset)
         head = f.read(_REC.size)
         if len(head) < _REC.size:
@@ -554,7 +552,7 @@ class SegmentReader:
 
         def load(index: ChunkIndex) -> list[Schema | Channel | RawMessage]:
             body = self._read_record_at(f, index.chunk_start_offset, size, Opcode.CHUNK, scratch=True)
-            return _chunk_records(body, self.validate_crcs, self.chunk_stats, borrowed=True)
+            return _chunk_records(body, self.validate_crcs, self.chunk_stats)
 
         # Read-ahead: one worker thread reads and decompresses the next chunks (zstd, file reads and
         # crc32 release the GIL) while the caller decodes the current one. It is the only user of ``f``
@@ -619,7 +617,7 @@ class SegmentReader:
                 if opcode == Opcode.CHUNK:
                     body = _read_chunk_body(f, length)
                     try:
-                        records = _chunk_records(body, self.validate_crcs, self.chunk_stats, borrowed=True)
+                        records = _chunk_records(body, self.validate_crcs, self.chunk_stats)
                     except _Corrupt as exc:
                         self._bad_chunk(size, pos, length, str(exc), indexed=False)
                         records = []
@@ -725,8 +723,8 @@ def uncompressed_size(path: Path | str) -> int | None:
 
 
 def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview | pa.Buffer]:
-    """Decompressed chunk contents of a segment, in file order, without parsing them (the "raw read"
-    baseline of :func:`pipeline.archive.bench.read_rates`). Stops quietly at a cut record."""
+    """Decompressed chunk contents of a segment, in file order, without parsing them (the "floor"
+    read of :func:`pipeline.archive.bench.read_rates`). Stops quietly at a cut record."""
     with open(path, "rb") as f:
         size = f.seek(0, io.SEEK_END)
         pos = f.seek(len(MAGIC))
@@ -736,8 +734,7 @@ def iter_chunk_payloads(path: Path | str) -> Iterator[bytes | memoryview | pa.Bu
                 return
             if opcode == Opcode.CHUNK:
                 compression, data, usize, _ = _parse_chunk_head(_read_chunk_body(f, length))
-                out = _decompress(compression, data, usize)
-                yield out if compression else bytes(out)  # an uncompressed chunk: out of the scratch
+                yield _decompress(compression, data, usize)
             else:
                 f.seek(length, io.SEEK_CUR)
             pos += _REC.size + length
