@@ -12,7 +12,6 @@ the executed and the noiseless policy action (the latter goes into the ``policy_
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +19,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from pipeline import go1_constants as go1
 from pipeline.errors import UserError
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig
 
 PolicyKind = Literal["expert", "scripted", "random"]
@@ -93,7 +92,7 @@ def _load_expert(checkpoint: Path | None) -> tuple[_Base, PolicyInfo]:
     if checkpoint is not None and not Path(checkpoint).exists():  # answer before importing torch
         raise UserError(f"no expert checkpoint at {checkpoint}; train one with `loco train-expert`")
     try:
-        module = importlib.import_module("learners.ppo.policy")
+        from learners.ppo import policy as module  # lazy: torch loads only for the expert (DESIGN: allowed)
     except ImportError as err:
         where = checkpoint if checkpoint is not None else "the default location"
         raise UserError(f"no expert checkpoint at {where} (the PPO learner is not available: {err})") from None

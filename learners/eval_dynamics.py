@@ -47,15 +47,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from learners.canonical import window_to_start_frame, wrap_angle
 from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
-from learners.models import VARIANTS
+from learners.registry import DYNAMICS_VARIANTS as VARIANTS
+from learners.registry import LNN_FULL
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.sim.frames import window_to_start_frame, wrap_angle
 from schemas.manifest import CheckpointManifest
-
-LNN_FULL = ("lnn_fd", "lnn_diag", "lnn_id")
 
 
 @dataclass(frozen=True)
@@ -175,7 +174,7 @@ def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str
     ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).double()
     qw, qdw = split_state(ws)
     q, qd = window_to_start_frame(qw, qdw)
-    from learners.canonical import com_canonical
+    from pipeline.sim.frames import com_canonical
 
     com = torch.as_tensor(com_canonical(q.numpy(), qd.numpy()))
     return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double()}

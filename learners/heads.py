@@ -2,7 +2,7 @@
 
 * :class:`StateEstimator` ``E_theta``: observation -> canonical ``(q, qd)`` (MLP [256, 256] tanh, MSE in
   normalised units). In the heading frame of the current state ``x = y = yaw = 0`` by construction
-  (:mod:`learners.canonical`), so the estimator only predicts the 15 other coordinates and all 18
+  (:mod:`pipeline.sim.frames`), so the estimator only predicts the 15 other coordinates and all 18
   velocities; the three unobservable ones are returned as exact zeros.
 * :class:`ActuatorNet`: per joint, weights shared by the 12 joints (walk-these-ways): inputs are the
   position error ``q_cmd - q`` and the joint velocity at t, t-1, t-2 (6 numbers), MLP [32, 32]
@@ -23,16 +23,14 @@ self-contained. Tensor shapes use ``B`` for the batch.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 
 N_Q = 18
 N_J = 12
@@ -361,55 +359,7 @@ def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamm
     return torch.as_tensor(out)
 
 
-# ------------------------------------------------------------------------------------ registry
-
-HEAD_KINDS: tuple[str, ...] = ("estimator", "actuator", "dreamer")
-_HEADS: dict[str, tuple[type, type]] = {
-    "estimator": (StateEstimator, EstimatorConfig),
-    "actuator": (ActuatorNet, ActuatorConfig),
-    "dreamer": (DreamerHeads, DreamerConfig),
-}
-
-
-def config_from_dict(cls: type, d: dict[str, Any]) -> Any:
-    """Rebuild a frozen dataclass config from its JSON dict (lists -> tuples, unknown keys dropped)."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
-    return cls(**kw)
-
-
-def config_to_dict(cfg: Any) -> dict[str, Any]:
-    """A frozen dataclass config as a JSON-ready dict (tuples become lists)."""
-    def plain(v: Any) -> Any:
-        if isinstance(v, tuple | list):
-            return [plain(x) for x in v]
-        return v
-
-    return {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
-
-
-def build_module(variant: str, model_cfg: dict[str, Any] | None = None) -> nn.Module:
-    """Build an untrained module by variant name from its config dict.
-
-    ``variant``: a dynamics variant (``learners.models.VARIANTS``) or a head kind
-    (:data:`HEAD_KINDS`).
-    """
-    from learners.models import VARIANTS, make_model
-    from learners.models.bnn import BNNConfig
-    from learners.models.lagrangian import LNNConfig
-
-    model_cfg = dict(model_cfg or {})
-    if variant in _HEADS:
-        cls, cfg_cls = _HEADS[variant]
-        return cls(config_from_dict(cfg_cls, model_cfg))
-    if variant in VARIANTS:
-        cfg_cls = BNNConfig if variant == "bnn" else LNNConfig
-        return make_model(variant, config_from_dict(cfg_cls, model_cfg) if model_cfg else None)
-    raise ValueError(f"unknown variant {variant!r}")
-
-
 __all__ = [
-    "HEAD_KINDS",
     "OBSERVABLE_Q_INDEX",
     "ActuatorConfig",
     "ActuatorNet",
@@ -417,9 +367,6 @@ __all__ = [
     "DreamerHeads",
     "EstimatorConfig",
     "StateEstimator",
-    "build_module",
-    "config_from_dict",
-    "config_to_dict",
     "discounted_returns",
     "history_features",
     "joint_targets",

@@ -30,8 +30,9 @@ import torch
 
 from learners import ddp
 from learners.dataset import DatasetConfig, OfflineDataset, archive_files, load_columns
+from learners.registry import LEARN_VARIANTS
 from learners.store import save_checkpoint
-from learners.train import ALL_VARIANTS, TrainConfig, Trainer, make_task
+from learners.train import TrainConfig, Trainer, make_task
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 
@@ -257,10 +258,10 @@ def run(cfg: LearnConfig) -> list[Path]:
     """Everything ``loco learn`` does, callable from Python (returns the checkpoint directories)."""
     if cfg.all == (cfg.variant is not None):
         raise UserError("give exactly one of --variant NAME or --all")
-    variants = list(ALL_VARIANTS) if cfg.all else [str(cfg.variant)]
-    bad = [v for v in variants if v not in ALL_VARIANTS]
+    variants = list(LEARN_VARIANTS) if cfg.all else [str(cfg.variant)]
+    bad = [v for v in variants if v not in LEARN_VARIANTS]
     if bad:
-        raise UserError(f"unknown variant {bad[0]!r}; choose one of {', '.join(ALL_VARIANTS)}")
+        raise UserError(f"unknown variant {bad[0]!r}; choose one of {', '.join(LEARN_VARIANTS)}")
     if not Path(cfg.archive).exists():
         raise FileNotFoundError(f"no archive at {cfg.archive}")
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:

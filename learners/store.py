@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import io
 import os
 import shutil
@@ -45,6 +44,7 @@ from torch import nn
 from pipeline.bus import BusConfig, ckpt_key, open_session
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.provenance import git_rev, sha256_bytes, sha256_file
 from schemas.manifest import CheckpointManifest
 
 WEIGHTS_FILE = "weights.pt"
@@ -57,32 +57,6 @@ MAX_MANIFEST_BYTES = 1 << 24
 
 class CheckpointError(UserError):
     """A checkpoint that cannot be trusted or found (sha mismatch, missing files, bad envelope)."""
-
-
-def sha256_bytes(data: bytes) -> str:
-    """Lowercase hex sha256."""
-    return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: Path) -> str:
-    """Lowercase hex sha256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def git_rev() -> str:
-    """The repository's git revision (``unknown`` outside a git checkout)."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 # ----------------------------------------------------------------------------- writing
@@ -123,7 +97,7 @@ def save_checkpoint(
         root: checkpoint root (``checkpoints``).
         variant: ``bnn``, ``lnn_fd``, ..., ``estimator``, ``actuator``, ``dreamer``.
         module: the trained module; its ``state_dict`` (CPU tensors) is saved.
-        model_cfg: the config dict that rebuilds the module (``heads.build_module``).
+        model_cfg: the config dict that rebuilds the module (``learners.registry.build``).
         train_config: recorded in the manifest's ``config`` (with ``model_cfg``).
         data_hash, samples, wall_time_s, metrics: manifest fields (non-finite metrics dropped).
         extra_files: more files for the version directory (e.g. ``metrics.csv``).
@@ -201,9 +175,9 @@ class Checkpoint:
 
     def build(self) -> nn.Module:
         """The module, rebuilt from its config with the weights loaded, in eval mode."""
-        from learners.heads import build_module
+        from learners.registry import build
 
-        module = build_module(self.config["variant"], self.config.get("model_cfg"))
+        module = build(self.config["variant"], self.config.get("model_cfg"))
         module.load_state_dict(self.state_dict)
         return module.eval()
 

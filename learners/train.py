@@ -28,7 +28,6 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from learners import ddp
-from learners.canonical import start_frame_torch
 from learners.dataset import OfflineDataset, dynamics_batch, split_state
 from learners.heads import (
     ActuatorConfig,
@@ -37,18 +36,19 @@ from learners.heads import (
     DreamerHeads,
     EstimatorConfig,
     StateEstimator,
-    config_to_dict,
     discounted_returns,
     history_features,
 )
-from learners.models import VARIANTS, make_model
-from learners.models.bnn import BNNConfig
-from learners.models.lagrangian import LNNConfig
-from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
+from learners.registry import (
+    DYNAMICS_VARIANTS,
+    FULL_STATE_FORWARD,
+    LEARN_VARIANTS,
+    config_to_dict,
+    default_config,
+    make_model,
+)
 from pipeline.errors import UserError
-
-HEAD_VARIANTS: tuple[str, ...] = ("estimator", "actuator", "dreamer")
-ALL_VARIANTS: tuple[str, ...] = (*VARIANTS, *HEAD_VARIANTS)
+from pipeline.sim.frames import start_frame_torch
 
 
 @dataclass(frozen=True)
@@ -73,27 +73,6 @@ class TrainConfig:
     """Torch device (``cpu`` or ``cuda``)."""
     hidden: int = 256
     """Width of the two hidden layers of the dynamics models and the estimator / dreamer heads."""
-
-
-def default_model_config(variant: str, hidden: int = 256) -> Any:
-    """The model config ``loco learn`` uses for a variant (Go1 sizes, layers [hidden, hidden])."""
-    h = (hidden, hidden)
-    if variant == "bnn":
-        return BNNConfig(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX)
-    if variant in ("lnn_fd", "lnn_diag"):
-        return LNNConfig(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX)
-    if variant == "lnn_id":
-        # F_theta must not see u with the inverse-dynamics loss (it could cancel B u, see LNNID)
-        return LNNConfig(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX, force_inputs=("q", "qd"))
-    if variant == "lnn_com":
-        return LNNCoM.default_config(hidden=h)
-    if variant == "estimator":
-        return EstimatorConfig(hidden=h)
-    if variant == "actuator":
-        return ActuatorConfig()
-    if variant == "dreamer":
-        return DreamerConfig(hidden=h)
-    raise ValueError(f"unknown variant {variant!r}; choose one of {ALL_VARIANTS}")
 
 
 def _chunks(td: TensorDict, size: int = 4096) -> list[TensorDict]:
@@ -139,12 +118,12 @@ class DynamicsTask(Task):
 
     def __init__(self, variant: str, ds: OfflineDataset, model_cfg: Any = None, hidden: int = 256,
                  rollout_horizon: int = 1) -> None:
-        if rollout_horizon > 1 and variant not in ("bnn", "lnn_fd", "lnn_diag"):
-            raise UserError(f"--rollout-horizon > 1 needs a full-state forward model (bnn, lnn_fd, lnn_diag), "
-                            f"not {variant}")
+        if rollout_horizon > 1 and variant not in FULL_STATE_FORWARD:
+            raise UserError(f"--rollout-horizon > 1 needs a full-state forward model "
+                            f"({', '.join(FULL_STATE_FORWARD)}), not {variant}")
         self.variant = variant
         self.horizon = rollout_horizon if rollout_horizon > 1 else None
-        self.model_cfg = model_cfg or default_model_config(variant, hidden)
+        self.model_cfg = model_cfg or default_config(variant, hidden)
         self.model = make_model(variant, self.model_cfg)
         self.stats = ds.model_stats(variant)
         self.model.set_normalization(self.stats)
@@ -313,7 +292,7 @@ class DreamerTask(Task):
 def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horizon: int = 1) -> Task:
     """The task for a variant name (dynamics variants and heads); ``rollout_horizon`` > 1 trains a
     forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`)."""
-    if variant in VARIANTS:
+    if variant in DYNAMICS_VARIANTS:
         return DynamicsTask(variant, ds, hidden=hidden, rollout_horizon=rollout_horizon)
     if variant == "estimator":
         return EstimatorTask(ds, hidden=hidden)
@@ -321,7 +300,7 @@ def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horiz
         return ActuatorTask(ds, hidden=hidden)
     if variant == "dreamer":
         return DreamerTask(ds, hidden=hidden)
-    raise ValueError(f"unknown variant {variant!r}; choose one of {ALL_VARIANTS}")
+    raise ValueError(f"unknown variant {variant!r}; choose one of {LEARN_VARIANTS}")
 
 
 # ----------------------------------------------------------------------------- trainer
@@ -452,8 +431,6 @@ class Trainer:
 
 
 __all__ = [
-    "ALL_VARIANTS",
-    "HEAD_VARIANTS",
     "ActuatorTask",
     "DreamerTask",
     "DynamicsTask",
@@ -461,6 +438,5 @@ __all__ = [
     "Task",
     "TrainConfig",
     "Trainer",
-    "default_model_config",
     "make_task",
 ]

@@ -13,13 +13,13 @@ import sys
 
 # name -> (module:function, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("pipeline.demo:main", "run the whole pipeline at demo scale"),
+    "demo": ("apps.demo:main", "run the whole pipeline at demo scale"),
     "sim": ("pipeline.sim.cli:main", "step the Go1 simulation with a policy and print a summary"),
-    "bench": ("pipeline.bench:main", "run a benchmark (sim, pipeline, load, ppo, dynamics, planner); JSON lines"),
+    "bench": ("apps.bench:main", "run a benchmark (sim, pipeline, load, ppo, dynamics, planner); JSON lines"),
     "router": ("pipeline.bus_cli:router_main", "run a Zenoh router for multi-host runs"),
     "collect": ("collectors.main:main", "run a collector: Go1 rollouts published over Zenoh"),
     "record": ("pipeline.recorder:main", "record transition batches from Zenoh into MCAP segments"),
-    "launch": ("pipeline.launch:main", "start a recorder and K collectors on loopback"),
+    "launch": ("apps.launch:main", "start a recorder and K collectors on loopback"),
     "info": ("pipeline.archive.info:main", "summarise a run directory or MCAP file"),
     "recover": ("pipeline.archive.recover:main", "rewrite a truncated MCAP segment from its complete chunks"),
     "export": ("pipeline.archive.export:main", "export a run to partitioned Parquet"),
@@ -29,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval-dynamics": ("learners.eval_dynamics:main", "evaluate dynamics variants on held-out episodes"),
     "serve-checkpoints": ("learners.store:serve_main", "serve checkpoints over a Zenoh queryable"),
     "plan": ("planners.service:main", "closed-loop MPPI planner service with Rerun traces"),
-    "report": ("pipeline.report:main", "write report.md and figures for a run"),
+    "report": ("apps.report:main", "write report.md and figures for a run"),
     "view": ("pipeline.view:main", "turn MCAP recordings into a Rerun recording"),
 }
 

@@ -69,3 +69,8 @@ def entry_point(prog: str) -> Callable[[Callable[[list[str]], int]], Callable[[l
         return run
 
     return wrap
+
+
+def emit(record: dict) -> None:
+    """Print one JSON line (a benchmark or service record) and flush."""
+    print(json.dumps(record), flush=True)

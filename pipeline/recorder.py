@@ -60,7 +60,6 @@ import contextlib
 import json
 import os
 import queue
-import subprocess
 import sys
 import threading
 import time
@@ -75,6 +74,7 @@ from pipeline.archive.errors import ArchiveWriteError
 from pipeline.bus import BusConfig, ack_key, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
 from pipeline.cliutil import entry_point, parse, stop_on_signals
 from pipeline.errors import UserError
+from pipeline.provenance import git_rev, to_jsonable
 from schemas import ID_PATTERN, CollectorAccount, RunManifest, SchemaError, decode, decode_event
 
 _FAR = 1 << 62
@@ -624,13 +624,13 @@ class Recorder:
         return RunManifest(
             run_id=self.cfg.run_id,
             created_unix_ns=self.created_unix_ns,
-            git_rev=_git_rev(),
+            git_rev=git_rev(),
             ctrl_dt=float(info.get("ctrl_dt", 0.02)),
             sim_dt=float(info.get("sim_dt", 0.005)),
             obs_dim=int(info.get("obs_dim", 42)),
             obs_extras=tuple(info.get("obs_extras", ())),
             config={
-                "recorder": _jsonable(asdict(self.cfg)),
+                "recorder": to_jsonable(asdict(self.cfg)),
                 "collectors": {cid: s.start for cid, s in sorted(self.collectors.items()) if s.start is not None},
             },
             collectors={cid: s.account() for cid, s in sorted(self.collectors.items())},
@@ -701,7 +701,7 @@ class Recorder:
                 rotate_bytes=int(cfg.segment_mb * 2**20), rotate_s=cfg.segment_s, flush_interval_s=cfg.flush_s,
                 attach_mjcf=cfg.attach_mjcf,
             ),
-            run_config=_jsonable(asdict(cfg)),
+            run_config=to_jsonable(asdict(cfg)),
         )
         self.stage = _WriteStage(writer, cfg.write_queue)
         items = self._items
@@ -858,32 +858,6 @@ class Recorder:
             "bytes_written": self.bytes_written,
             "per_collector": {cid: a.to_dict() for cid, a in manifest.collectors.items()},
         }
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
-_GIT_REV: list[str] = []
-
-
-def _git_rev() -> str:
-    if not _GIT_REV:
-        try:
-            out = subprocess.run(
-                ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                cwd=Path(__file__).resolve().parent,
-            )
-            _GIT_REV.append(out.stdout.strip() if out.returncode == 0 else "unknown")
-        except (OSError, subprocess.SubprocessError):
-            _GIT_REV.append("unknown")
-    return _GIT_REV[0]
 
 
 @entry_point("loco record")

@@ -29,12 +29,12 @@ import rerun.blueprint as rrb
 from tqdm import tqdm
 from tyro.conf import Positional
 
-from pipeline import go1_constants as go1
 from pipeline.archive.errors import ArchiveError
 from pipeline.archive.reader import open_run
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.rerun_robot import log_floor, log_robot_static, send_robot_poses
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.env import quat_rotate_inverse
 from pipeline.sim.scene import build_model
 

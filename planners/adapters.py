@@ -19,8 +19,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipeline import go1_constants as go1
-from pipeline.sim.policies import COMMAND_SLICE, trot_targets
+from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import COMMAND_SLICE
+from pipeline.sim.policies import trot_targets
 
 
 def _prefix(obs: Tensor, n_obs: int, who: str) -> Tensor:

@@ -24,24 +24,23 @@ from typing import Literal
 import numpy as np
 import torch
 
-from pipeline.bench import emit
-from pipeline.cliutil import entry_point, parse
-from pipeline.sim.config import CommandConfig, EnvConfig
+from learners.registry import DYNAMICS_VARIANTS, DynamicsVariant
+from pipeline.cliutil import emit, entry_point, parse
+from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
-from pipeline.sim.policies import COMMAND_SLICE
 from planners.controller import Controller, obs_config_for
 from planners.loading import LocalSource, load_components
 from planners.mppi import MPPIConfig
 from planners.service import hz_stats
 
-BenchVariant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "oracle"]
+BenchVariant = Literal[DynamicsVariant, "oracle"]
 
 
 @dataclass(frozen=True)
 class PlannerBenchConfig:
     """``loco bench planner``: plan() frequency per variant and preset (JSON lines)."""
 
-    variants: tuple[BenchVariant, ...] = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
+    variants: tuple[BenchVariant, ...] = DYNAMICS_VARIANTS
     """Dynamics variants to time (``oracle`` = MuJoCo as the model)."""
     presets: tuple[Literal["default", "realtime", "oracle", "test"], ...] = ("realtime", "default")
     """MPPI presets to time."""

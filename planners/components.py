@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig, RewardScales
 
 # ---------------------------------------------------------------------------------- protocols

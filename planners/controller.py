@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from learners.canonical import canonicalize as canonical_transitions
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig
 from pipeline.sim.env import Go1BatchEnv
+from pipeline.sim.frames import canonicalize as canonical_transitions
 from planners.adapters import (
     DreamerPolicy,
     DreamerReward,

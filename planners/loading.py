@@ -16,12 +16,10 @@ from typing import Any, Protocol
 
 from torch import nn
 
+from learners.registry import DYNAMICS_VARIANTS as DYNAMICS
+from learners.registry import EXPERT, build, default_config
 from learners.store import CheckpointError, fetch_checkpoint, load_checkpoint, resolve_dir, versions
 from pipeline.errors import UserError
-
-DYNAMICS: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
-HEADS: tuple[str, ...] = ("actuator", "dreamer", "estimator")
-EXPERT = "expert"
 
 
 class Source(Protocol):
@@ -104,14 +102,8 @@ class Components:
 
 
 def random_dynamics(variant: str) -> nn.Module:
-    """An untrained, correctly shaped dynamics model (Go1 sizes, as ``loco bench dynamics``)."""
-    from learners.models import GO1_Q_FEATURE_INDEX, LNNCoM, LNNConfig, make_model
-
-    if variant == "lnn_com":
-        return make_model(variant, LNNCoM.default_config()).eval()
-    if variant == "bnn":
-        return make_model(variant).eval()
-    return make_model(variant, LNNConfig(q_feature_index=GO1_Q_FEATURE_INDEX)).eval()
+    """An untrained dynamics model shaped as ``loco learn`` trains it (Go1 sizes; benchmarks, tests)."""
+    return build(variant, default_config(variant)).eval()
 
 
 def random_heads() -> dict[str, nn.Module]:

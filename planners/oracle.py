@@ -17,8 +17,8 @@ import torch
 from mujoco import rollout as mj_rollout
 from torch import Tensor
 
-from learners.canonical import heading_origin, to_heading_frame
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
+from pipeline.sim.frames import heading_origin, to_heading_frame
 from pipeline.sim.state import mujoco_to_generalized
 from planners.components import ObsLayout, PolicyFn, RewardFn, TrackingReward, fallen, noisy_policy_actions
 from planners.mppi import Rollout

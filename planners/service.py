@@ -29,21 +29,20 @@ import numpy as np
 import torch
 import tyro
 
-from learners.canonical import to_heading_frame
+from learners.registry import DYNAMICS_VARIANTS, PlanVariant
 from learners.store import read_manifest
-from pipeline.bench import emit
 from pipeline.bus import BusConfig, open_session
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import emit, entry_point, parse
 from pipeline.errors import UserError
-from pipeline.sim.config import CommandConfig, EnvConfig
+from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
-from pipeline.sim.policies import COMMAND_SLICE
+from pipeline.sim.frames import to_heading_frame
 from planners.controller import Controller, StepInfo, obs_config_for
 from planners.loading import Components, LocalSource, Source, ZenohSource, load_components
 from planners.mppi import MPPIConfig
 from planners.rerun_trace import PlanTrace
 
-Variant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "expert", "policy", "oracle"]
+Variant = PlanVariant
 PresetName = Literal["default", "realtime", "oracle", "test"]
 
 DEFAULT_SCHEDULE: tuple[tuple[float, float, float], ...] = ((0.5, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.3, 0.0))
@@ -148,7 +147,7 @@ class Evaluator:
 
     def _maybe_follow(self) -> str | None:
         """Reload when the source's latest dynamics checkpoint is newer; returns an event text."""
-        if self.source is None or self.variant not in ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com"):
+        if self.source is None or self.variant not in DYNAMICS_VARIANTS:
             return None
         path = self.source.resolve(self.variant, "latest")
         if path is None:

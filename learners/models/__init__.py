@@ -18,7 +18,7 @@ network in lagrangian.py). ``toy.py`` holds analytic pendulums for tests; ``benc
 benchmark (``python -m learners.models.bench`` / ``loco bench dynamics``).
 """
 
-from learners.models.base import VARIANTS, DynamicsBatch, DynamicsModel, compute_stats, make_model
+from learners.models.base import DynamicsBatch, DynamicsModel, compute_stats
 from learners.models.bnn import BNN, BNNConfig, ObsBNN, ObsBNNConfig
 from learners.models.lagrangian import LagrangianDynamics, LNNConfig
 from learners.models.lnn import (
@@ -29,6 +29,8 @@ from learners.models.lnn import (
     LNNCoM,
     LNNDiag,
 )
+from learners.registry import DYNAMICS_VARIANTS as VARIANTS
+from learners.registry import make_model
 
 __all__ = [
     "BNN",

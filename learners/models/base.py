@@ -1,4 +1,5 @@
-"""Common interface of the learned dynamics models, the training batch, and the model registry.
+"""Common interface of the learned dynamics models and the training batch (the registry of variant
+names and builders is :mod:`learners.registry`).
 
 Conventions (see DESIGN.md): generalized coordinates ``q`` (Go1: 18 = base position 3, base rpy 3,
 12 joints), their time derivatives ``qd``, and an input ``u`` (Go1: 12 joint torques; for the
@@ -16,8 +17,6 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-
-VARIANTS: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
 
 
 @dataclass(frozen=True)
@@ -177,32 +176,3 @@ def coerce_config(cfg: Any, cls: type) -> Any:
     if isinstance(cfg, dict):
         return cls(**cfg)
     raise TypeError(f"cannot build {cls.__name__} from {type(cfg).__name__}")
-
-
-def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
-    """Build a dynamics model by variant name.
-
-    Args:
-        variant: one of :data:`VARIANTS`: ``"bnn"`` (black-box delta MLP), ``"lnn_fd"`` (DeLaN,
-            forward-dynamics loss, Cholesky solve), ``"lnn_diag"`` (same, eigendecomposition
-            solve), ``"lnn_id"`` (DeLaN, inverse-dynamics loss), ``"lnn_com"`` (reduced CoM
-            state, n_q=6, unactuated, forced only through F_theta(X, Xd, context)).
-        cfg: a ``BNNConfig`` / ``LNNConfig`` / dict, or ``None`` for the variant's defaults (Go1
-            sizes). A config of the other family is converted by copying shared fields (e.g.
-            an ``LNNConfig`` gives a BNN with the same n_q, n_u, hidden, dt). The variant fixes
-            ``solve`` (``lnn_diag`` -> "eig"; ``lnn_fd``/``lnn_id`` keep ``cfg.solve``) and
-            ``actuated`` (``lnn_com`` -> False) by ``dataclasses.replace``.
-    """
-    from learners.models import bnn, lnn  # local import: lnn/bnn import this module
-
-    if variant == "bnn":
-        return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
-    if variant == "lnn_fd":
-        return lnn.LNNFD(coerce_config(cfg, lnn.LNNConfig))
-    if variant == "lnn_diag":
-        return lnn.LNNDiag(coerce_config(cfg, lnn.LNNConfig))
-    if variant == "lnn_id":
-        return lnn.LNNID(coerce_config(cfg, lnn.LNNConfig))
-    if variant == "lnn_com":
-        return lnn.LNNCoM(lnn.LNNCoM.default_config() if cfg is None else coerce_config(cfg, lnn.LNNConfig))
-    raise ValueError(f"unknown dynamics variant {variant!r}; choose one of {VARIANTS}")

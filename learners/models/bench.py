@@ -16,11 +16,11 @@ from typing import Any
 
 import torch
 
-from learners.models.base import make_model
 from learners.models.lagrangian import LNNConfig
 from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
+from learners.registry import DYNAMICS_VARIANTS, make_model
 
-DEFAULT_VARIANTS: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com")
+DEFAULT_VARIANTS: tuple[str, ...] = DYNAMICS_VARIANTS
 
 
 CLOCKS: dict[str, Any] = {"wall": time.perf_counter, "cpu": time.process_time}
@@ -65,7 +65,7 @@ def bench_dynamics(
 
     Args:
         batches: batch sizes to time.
-        variants: which of ``bnn, lnn_fd, lnn_diag, lnn_id, lnn_com``.
+        variants: which of :data:`learners.registry.DYNAMICS_VARIANTS`.
         cfg: LNN config for the full-state variants (default: Go1 sizes n_q=18, n_u=12, hidden
             [256, 256], ``GO1_Q_FEATURE_INDEX``); the BNN is built from it (same n_q, n_u,
             hidden, q features).

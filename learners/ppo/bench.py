@@ -20,11 +20,10 @@ from torchrl.collectors import Collector
 from learners.ppo.config import TrainConfig
 from learners.ppo.networks import Actor, Critic, scripted_action
 from learners.ppo.ppo import PPOAgent
-from pipeline.bench import emit
-from pipeline.cliutil import entry_point, parse
+from learners.ppo.torchrl_env import Go1TorchEnv
+from pipeline.cliutil import emit, entry_point, parse
 from pipeline.sim.config import EnvConfig
 from pipeline.sim.env import PRIVILEGED_DIM, Go1BatchEnv
-from pipeline.sim.torchrl_env import Go1TorchEnv
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,9 @@ the weights file; loading verifies the hash and refuses a mismatch.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Any
 import torch
 
 from pipeline.errors import UserError
+from pipeline.provenance import git_rev, sha256_file, to_jsonable
 from pipeline.sim.config import ObsConfig
 from schemas.manifest import CheckpointManifest
 
@@ -29,44 +28,6 @@ WEIGHTS_FILE = "actor.pt"
 MANIFEST_FILE = "manifest.json"
 VARIANT = "ppo_expert"
 FORMAT = "loco.ppo_expert.v1"
-
-
-def sha256_file(path: Path) -> str:
-    """Lowercase hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def git_rev() -> str:
-    """Git revision of the repository holding this file ("unknown" outside git), "+dirty" if modified."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root, capture_output=True, text=True, timeout=5, check=False,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return rev + ("+dirty" if dirty else "")
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Dataclasses, paths and tuples as plain JSON types (dicts, lists, str, numbers)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def obs_config_from_dict(data: dict[str, Any]) -> ObsConfig:
@@ -130,7 +91,7 @@ def save_checkpoint(
             variant=VARIANT,
             version=int(version),
             created_unix_ns=time.time_ns(),
-            git_rev=git_rev() if revision is None else revision,
+            git_rev=git_rev(mark_dirty=True) if revision is None else revision,
             config=json.loads(json.dumps(to_jsonable(config))),
             data_hash=data_hash,
             samples=int(samples),

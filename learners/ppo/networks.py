@@ -12,8 +12,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from pipeline import go1_constants as go1
-from pipeline.sim.policies import COMMAND_SLICE, phase_from_obs, trot_targets
+from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import COMMAND_SLICE, phase_from_obs
+from pipeline.sim.policies import trot_targets
 
 
 class RunningNorm(nn.Module):

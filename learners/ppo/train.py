@@ -20,15 +20,16 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from learners.ppo.checkpoint import ActorSpec, git_rev, load_checkpoint, save_checkpoint, to_jsonable
+from learners.ppo.checkpoint import ActorSpec, load_checkpoint, save_checkpoint
 from learners.ppo.config import TrainConfig
 from learners.ppo.evaluate import command_sweep, run_sweep
 from learners.ppo.networks import Actor, Critic
 from learners.ppo.ppo import PPOAgent
+from learners.ppo.torchrl_env import Go1TorchEnv
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.provenance import git_rev, to_jsonable
 from pipeline.sim.env import PRIVILEGED_DIM
-from pipeline.sim.torchrl_env import Go1TorchEnv
 
 TRAIN_STATE = "train_state.pt"
 CSV_FIELDS = (
@@ -136,7 +137,7 @@ class Trainer:
         self.best_score = math.inf
         self.last_eval: dict[str, float] = {}
         self.rows: list[dict[str, Any]] = []
-        self.revision = git_rev()
+        self.revision = git_rev(mark_dirty=True)
         """Revision of the code at the start of this training session (recorded in every manifest)."""
         if cfg.resume:
             self._resume()

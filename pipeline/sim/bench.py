@@ -87,8 +87,7 @@ def run(cfg: SimBenchConfig) -> dict[str, float | int | str]:
 
 def main(argv: list[str]) -> int:
     """``loco bench sim [--envs N] [--steps S] [--rounds R]``."""
-    from pipeline.bench import emit
-    from pipeline.cliutil import parse
+    from pipeline.cliutil import emit, parse
 
     emit(run(parse(SimBenchConfig, argv, "loco bench sim")))
     return 0

@@ -4,7 +4,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from pipeline.sim.scene import SceneConfig
+
+# Observation layout: columns of the paper's 42-dim base observation (extras follow, see ObsConfig).
+JOINT_POS_SLICE = slice(0, 12)
+"""Joint angles minus nominal (12)."""
+JOINT_VEL_SLICE = slice(12, 24)
+"""Joint velocities (12)."""
+GRAVITY_SLICE = slice(24, 27)
+"""Projected gravity in the body frame (3)."""
+PREV_ACTION_SLICE = slice(27, 39)
+"""Previous action (12)."""
+COMMAND_SLICE = slice(39, 42)
+"""Columns of (vx, vy, wz) in the base 42-dim observation."""
+
+
+def phase_from_obs(obs: np.ndarray) -> np.ndarray:
+    """Gait phase (N,) in [0, 1) from the last two observation columns (sin, cos) of the clock
+    (``ObsConfig.gait_phase`` puts the clock last)."""
+    return (np.arctan2(obs[:, -2], obs[:, -1]) / (2 * np.pi)) % 1.0
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import EnvConfig
 from pipeline.sim.reward import TERM_NAMES, RewardInputs, compute_reward
 from pipeline.sim.scene import build_model

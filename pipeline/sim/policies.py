@@ -11,10 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import go1_constants as go1
-
-COMMAND_SLICE = slice(39, 42)
-"""Columns of (vx, vy, wz) in the base 42-dim observation."""
+from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import COMMAND_SLICE
 
 
 @dataclass(frozen=True)
@@ -78,11 +76,6 @@ def trot_targets(command: np.ndarray, phase: np.ndarray, cfg: TrotConfig = TrotC
     y = stride_y * progress
     z = -c.stance_depth + lift
     return leg_ik(x, y, z).reshape(len(command), 12)
-
-
-def phase_from_obs(obs: np.ndarray) -> np.ndarray:
-    """Gait phase (N,) in [0, 1) from the last two observation columns (sin, cos) of the clock."""
-    return (np.arctan2(obs[:, -2], obs[:, -1]) / (2 * np.pi)) % 1.0
 
 
 class ScriptedTrot:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import RewardScales
 
 TERM_NAMES: tuple[str, ...] = (

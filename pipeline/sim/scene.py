@@ -14,7 +14,7 @@ from pathlib import Path
 
 import mujoco
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 
 
 @dataclass(frozen=True)

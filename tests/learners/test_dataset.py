@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from learners.canonical import (
+from learners.dataset import DatasetConfig, OfflineDataset, columns_hash, dynamics_batch, split_state
+from pipeline.sim.frames import (
     canonicalize,
     from_heading_frame,
     heading_origin,
@@ -16,16 +17,8 @@ from learners.canonical import (
     window_to_start_frame,
     wrap_angle,
 )
-from learners.dataset import (
-    DatasetConfig,
-    OfflineDataset,
-    columns_from_env,
-    columns_hash,
-    dynamics_batch,
-    split_state,
-    write_mcap,
-)
 from pipeline.sim.state import mujoco_to_generalized
+from tests.go1_data import columns_from_env, write_mcap
 
 torch.set_num_threads(1)
 

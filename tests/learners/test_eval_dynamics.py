@@ -11,11 +11,12 @@ import pytest
 import torch
 from torch import nn
 
-from learners.dataset import OfflineDataset, columns_from_env, save_columns
+from learners.dataset import OfflineDataset, save_columns
 from learners.eval_dynamics import kstep_errors, main, physics_checks, state_scales, true_windows
 from learners.learn import LearnConfig, run
 from pipeline.sim.scene import build_model
 from pipeline.sim.state import mass_matrix_q, q_to_qpos
+from tests.go1_data import columns_from_env
 
 torch.set_num_threads(1)
 

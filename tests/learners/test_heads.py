@@ -6,18 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-from learners.dataset import OfflineDataset, columns_from_env
+from learners.dataset import OfflineDataset
 from learners.heads import (
     ActuatorConfig,
-    build_module,
-    config_to_dict,
     discounted_returns,
     history_features,
     joint_targets,
 )
+from learners.registry import build as build_module
+from learners.registry import config_to_dict
 from learners.train import TrainConfig, Trainer, make_task
 from pipeline.sim.config import EnvConfig
 from pipeline.sim.env import Go1BatchEnv
+from tests.go1_data import columns_from_env
 
 torch.set_num_threads(1)  # 2 shared cores: more threads only spin
 

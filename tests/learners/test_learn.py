@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from learners.dataset import columns_from_env, load_columns, save_columns, write_mcap
+from learners.dataset import load_columns, save_columns
 from learners.learn import LearnConfig, main, run
 from learners.store import load_checkpoint, versions
+from tests.go1_data import columns_from_env, write_mcap
 
 torch.set_num_threads(1)
 

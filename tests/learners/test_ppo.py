@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from learners.ppo.checkpoint import ActorSpec, save_checkpoint, sha256_file
+from learners.ppo.checkpoint import ActorSpec, save_checkpoint
 from learners.ppo.config import TrainConfig, expert_obs_config
 from learners.ppo.evaluate import command_sweep, run_episodes, run_sweep, summarise
 from learners.ppo.networks import Actor, RunningNorm, scripted_action
 from learners.ppo.policy import DEFAULT_EXPERT, load_actor
 from learners.ppo.train import Trainer
 from pipeline.errors import UserError
+from pipeline.provenance import sha256_file
 from pipeline.sim.config import ObsConfig
 from pipeline.sim.policies import ScriptedTrot
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from learners.heads import ActuatorConfig, ActuatorNet, config_to_dict
+from learners.heads import ActuatorConfig, ActuatorNet
+from learners.registry import config_to_dict
 from learners.store import (
     CheckpointError,
     CheckpointServer,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import RewardScales
 from pipeline.sim.reward import TERM_NAMES, RewardInputs, compute_reward, relaxed_log_barrier
 

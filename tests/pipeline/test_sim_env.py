@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import CommandConfig, EnvConfig, ObsConfig, RandomizationConfig
 from pipeline.sim.env import PRIVILEGED_DIM, Go1BatchEnv
 from pipeline.sim.policies import RandomPolicy, ScriptedTrot, leg_ik

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.sim.config import CommandConfig, EnvConfig
+from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
-from pipeline.sim.policies import COMMAND_SLICE
 from planners.mppi import MPPI, MPPIConfig
 from planners.oracle import MujocoWorld, OracleRoot
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from pipeline import go1_constants as go1
+from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import EnvConfig
 from pipeline.sim.env import Go1BatchEnv, quat_rotate_inverse
 from pipeline.sim.state import q_to_qpos, qd_to_qvel

@@ -252,7 +252,8 @@ class _Bomb:
 
 
 def test_checkpoint_with_a_custom_class_is_refused(tmp_path: Path) -> None:
-    from learners.store import CheckpointError, decode_weights, load_checkpoint, sha256_file
+    from learners.store import CheckpointError, decode_weights, load_checkpoint
+    from pipeline.provenance import sha256_file
     from tests.learners.test_store import _save
 
     marker = Path("/tmp/loco-pickle-bomb-fired")

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.demo import PLAN_VARIANTS
+from apps.demo import PLAN_VARIANTS
 from pipeline.rerun_robot import read_entities
 
 

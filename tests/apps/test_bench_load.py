@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pipeline.bench_load import main
+from apps.bench_load import main
 
 
 @pytest.mark.timeout(120)

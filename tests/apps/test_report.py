@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.report import build_report, fmt
+from apps.report import build_report, fmt
 
 
 def make_run(root: Path) -> Path:

@@ -7,22 +7,16 @@ machines are noisy. Names map lazily to the module that implements them.
 from __future__ import annotations
 
 import importlib
-import json
 import sys
 
 BENCHES: dict[str, str] = {
     "sim": "pipeline.sim.bench:main",
-    "pipeline": "pipeline.bench_pipeline:main",
-    "load": "pipeline.bench_load:main",
+    "pipeline": "apps.bench_pipeline:main",
+    "load": "apps.bench_load:main",
     "ppo": "learners.ppo.bench:main",
     "dynamics": "learners.models.bench:main",
     "planner": "planners.bench:main",
 }
-
-
-def emit(record: dict) -> None:
-    """Print one JSON line and flush."""
-    print(json.dumps(record), flush=True)
 
 
 def main(argv: list[str]) -> int:

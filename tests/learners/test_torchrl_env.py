@@ -3,8 +3,8 @@
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from learners.ppo.torchrl_env import Go1TorchEnv
 from pipeline.sim.config import EnvConfig
-from pipeline.sim.torchrl_env import Go1TorchEnv
 
 
 def test_check_env_specs() -> None:

@@ -162,7 +162,7 @@ def run_bench(cfg: PipelineBenchConfig, out_dir: Path) -> dict[str, Any]:
         for i in range(cfg.publishers):
             spec = {"collector_id": f"p{i}", "envs": cfg.envs, "steps": cfg.steps, "seed": i,
                     "batches": cfg.batches, "endpoint": endpoint, "cache_depth": cfg.cache_depth}
-            publishers.append(_python(["-m", "pipeline.bench_pipeline", "_publish", json.dumps(spec)],
+            publishers.append(_python(["-m", "apps.bench_pipeline", "_publish", json.dumps(spec)],
                                       logs / f"p{i}", stdin=subprocess.PIPE))
         for child in publishers:
             child.wait_line("ready", deadline, "a publisher")

@@ -28,12 +28,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from learners import registry
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED_EXPERT = REPO / "checkpoints" / "expert"
-PLAN_VARIANTS = ("bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "policy", "expert")
+PLAN_VARIANTS = tuple(v for v in registry.PLAN_VARIANTS if v != "oracle")
+"""What the demo plans with: every controller but the oracle (MuJoCo as the model runs at 1-2 Hz)."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,181 @@
+"""The one registry of model names: dynamics variants, heads, and how to build and (de)serialise each.
+
+Every module that needs a variant or head name imports it from here; nothing else spells the list
+out. Importing this module is cheap (no torch): the builders import the model classes when called,
+so ``loco --help``, the report and tyro's ``Literal`` choices do not load torch.
+
+Names:
+    dynamics variants  ``bnn`` (black-box delta MLP), ``lnn_fd`` (DeLaN, forward-dynamics loss,
+                       Cholesky solve), ``lnn_diag`` (same, eigendecomposition solve), ``lnn_id``
+                       (DeLaN, inverse-dynamics loss), ``lnn_com`` (reduced torso-CoM LNN);
+    heads              ``estimator``, ``actuator``, ``dreamer`` (π_θ, r_θ, V_θ);
+    the expert         ``expert`` (the PPO actor, a store variant like the others);
+    plan controllers   every dynamics variant plus ``expert``, ``policy`` (π_θ alone), ``oracle``
+                       (MPPI over MuJoCo).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any, Literal, get_args
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from learners.models.base import DynamicsModel
+
+DynamicsVariant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com"]
+HeadName = Literal["estimator", "actuator", "dreamer"]
+LearnVariant = Literal[DynamicsVariant, HeadName]
+Baseline = Literal["expert", "policy", "oracle"]
+PlanVariant = Literal[DynamicsVariant, Baseline]
+
+DYNAMICS_VARIANTS: tuple[str, ...] = get_args(DynamicsVariant)
+"""Learned dynamics models, in the order reports and tables list them."""
+HEADS: tuple[str, ...] = get_args(HeadName)
+"""The estimator, actuator network and dreamer heads."""
+LEARN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *HEADS)
+"""Everything ``loco learn --all`` trains."""
+BASELINES: tuple[str, ...] = get_args(Baseline)
+"""Controllers that are not MPPI over a learned model."""
+PLAN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *BASELINES)
+"""Every controller ``loco plan --variant`` runs."""
+EXPERT = "expert"
+"""Store name of the PPO expert."""
+FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag")
+"""Full-state forward models (open-loop rollout training applies to these)."""
+LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id")
+"""Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
+
+
+def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
+    """``name`` if it is in ``allowed``, else a ``ValueError`` listing the choices."""
+    if name not in allowed:
+        kind = "dynamics variant" if allowed == DYNAMICS_VARIANTS else "variant"
+        raise ValueError(f"unknown {kind} {name!r}; choose one of {', '.join(allowed)}")
+    return name
+
+
+def config_class(variant: str) -> type:
+    """The frozen dataclass config type of ``variant``."""
+    check(variant)
+    if variant == "bnn":
+        from learners.models.bnn import BNNConfig
+
+        return BNNConfig
+    if variant in DYNAMICS_VARIANTS:
+        from learners.models.lagrangian import LNNConfig
+
+        return LNNConfig
+    from learners import heads
+
+    return {"estimator": heads.EstimatorConfig, "actuator": heads.ActuatorConfig, "dreamer": heads.DreamerConfig}[
+        variant
+    ]
+
+
+def default_config(variant: str, hidden: int = 256) -> Any:
+    """The config ``loco learn`` trains for ``variant`` (Go1 sizes, two hidden layers of ``hidden``)."""
+    check(variant)
+    h = (hidden, hidden)
+    if variant in DYNAMICS_VARIANTS:
+        from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
+
+        if variant == "lnn_com":
+            return LNNCoM.default_config(hidden=h)
+        if variant == "lnn_id":
+            # F_theta must not see u with the inverse-dynamics loss (it could cancel B u, see LNNID)
+            return config_class(variant)(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX, force_inputs=("q", "qd"))
+        return config_class(variant)(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX)
+    if variant == "actuator":
+        return config_class(variant)()
+    return config_class(variant)(hidden=h)
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """A frozen dataclass config as a JSON-ready dict (tuples become lists)."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        return v
+
+    return {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+
+
+def config_from_dict(cls: type, d: dict[str, Any]) -> Any:
+    """Rebuild a frozen dataclass config from its JSON dict (lists -> tuples, unknown keys dropped)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
+    return cls(**kw)
+
+
+def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
+    """Build a dynamics model by variant name from a config object (class defaults when ``None``).
+
+    Args:
+        variant: one of :data:`DYNAMICS_VARIANTS`.
+        cfg: a ``BNNConfig`` / ``LNNConfig`` / dict, or ``None`` for the class defaults (Go1 sizes;
+            ``lnn_com``: its CoM defaults). A config of the other family is converted by copying
+            shared fields (e.g. an ``LNNConfig`` gives a BNN with the same n_q, n_u, hidden, dt).
+            The variant fixes ``solve`` (``lnn_diag`` -> "eig") and ``actuated`` (``lnn_com`` ->
+            False) by ``dataclasses.replace``.
+    """
+    from learners.models import bnn, lnn
+    from learners.models.base import coerce_config
+
+    check(variant, DYNAMICS_VARIANTS)
+    if variant == "bnn":
+        return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
+    if variant == "lnn_com" and cfg is None:
+        return lnn.LNNCoM(lnn.LNNCoM.default_config())
+    cls = {"lnn_fd": lnn.LNNFD, "lnn_diag": lnn.LNNDiag, "lnn_id": lnn.LNNID, "lnn_com": lnn.LNNCoM}[variant]
+    return cls(coerce_config(cfg, lnn.LNNConfig))
+
+
+def build(variant: str, model_cfg: Any = None) -> nn.Module:
+    """Build an untrained module by name: a dynamics variant or a head.
+
+    Args:
+        variant: one of :data:`LEARN_VARIANTS`.
+        model_cfg: a config object, its JSON dict (as stored in a checkpoint; ``{}``: the class
+            defaults), or ``None`` for the class defaults. What ``loco learn`` trains is
+            ``build(variant, default_config(variant))``.
+    """
+    check(variant)
+    if model_cfg is None or (isinstance(model_cfg, dict) and not model_cfg):
+        cfg = None if variant in DYNAMICS_VARIANTS else config_class(variant)()
+    elif isinstance(model_cfg, dict):
+        cfg = config_from_dict(config_class(variant), model_cfg)
+    else:
+        cfg = model_cfg
+    if variant in DYNAMICS_VARIANTS:
+        return make_model(variant, cfg)
+    from learners import heads
+
+    cls = {"estimator": heads.StateEstimator, "actuator": heads.ActuatorNet, "dreamer": heads.DreamerHeads}[variant]
+    return cls(cfg)
+
+
+__all__ = [
+    "BASELINES",
+    "DYNAMICS_VARIANTS",
+    "EXPERT",
+    "FULL_STATE_FORWARD",
+    "HEADS",
+    "LEARN_VARIANTS",
+    "LNN_FULL",
+    "PLAN_VARIANTS",
+    "Baseline",
+    "DynamicsVariant",
+    "HeadName",
+    "LearnVariant",
+    "PlanVariant",
+    "build",
+    "check",
+    "config_class",
+    "config_from_dict",
+    "config_to_dict",
+    "default_config",
+    "make_model",
+]
