@@ -39,6 +39,7 @@ from typing import Any, Literal
 from pipeline.bus import free_port, tcp_endpoint
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.provenance import packages_root
 
 RUN_ID = "bench"
 
@@ -131,7 +132,7 @@ class _Child:
 
 def _python(args: list[str], log: Path, stdin: int | None = None) -> _Child:
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(packages_root())
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     out = log.with_suffix(".out")
     with open(out, "w") as fo, open(log.with_suffix(".err"), "w") as fe:

@@ -31,6 +31,7 @@ from collectors.policies import PolicyKind
 from pipeline.bus import free_port, tcp_endpoint
 from pipeline.cliutil import entry_point, last_json_line, parse
 from pipeline.errors import UserError
+from pipeline.provenance import packages_root
 from schemas import ID_PATTERN, RunManifest, SchemaError
 
 
@@ -95,7 +96,7 @@ def spawn(name: str, args: list[str], log_dir: Path) -> Child:
     out_path, err_path = log_dir / f"{name}.out", log_dir / f"{name}.err"
     out, err = open(out_path, "wb"), open(err_path, "wb")  # noqa: SIM115 - closed in stop_child
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(packages_root())
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     proc = subprocess.Popen(
         [sys.executable, "-m", "pipeline.cli", *args], stdout=out, stderr=err, stdin=subprocess.DEVNULL,

@@ -15,6 +15,12 @@ from typing import Any
 _HERE = Path(__file__).resolve().parent
 
 
+def packages_root() -> Path:
+    """The directory holding loco's top-level packages (a source checkout or ``site-packages``):
+    what child processes get on ``PYTHONPATH`` so they import the same code as their parent."""
+    return _HERE.parent
+
+
 def sha256_bytes(data: bytes | bytearray | memoryview) -> str:
     """Lowercase hex sha256 of ``data``."""
     return hashlib.sha256(data).hexdigest()
