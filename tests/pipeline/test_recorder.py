@@ -1,6 +1,6 @@
 """Recorder end to end: real collectors, router and recorder processes on loopback; exact counts.
 
-Plus unit tests of the recorder's sequence accounting (:class:`pipeline.recorder.SeqSet`).
+Plus unit tests of the recorder's sequence accounting (:class:`pipeline.record.SeqSet`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.bus import BusConfig, ev_key, open_session, tx_key
-from pipeline.recorder import SeqSet
+from pipeline.record import SeqSet
 from tests.pipeline.test_recorder_harness import (
     REPO,
     Procs,
@@ -242,7 +242,7 @@ def test_recorder_fills_a_gap_from_the_collectors_replay_queryable(procs: Procs,
 
 
 def test_a_lost_collector_counts_as_finished_only_after_the_grace_time(tmp_path: Path) -> None:
-    from pipeline.recorder import RecordConfig, Recorder
+    from pipeline.record import RecordConfig, Recorder
 
     recorder = Recorder(RecordConfig(run_id="g", out=tmp_path, until_collectors_stop=2, lost_grace_s=5.0))
     recorder._on_alive("loco/g/alive/c0", True)

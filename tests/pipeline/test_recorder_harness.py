@@ -121,7 +121,7 @@ def read_manifest(run_dir: Path) -> RunManifest | None:
 def mcap_seqs(run_dir: Path) -> dict[str, list[int]]:
     """collector -> every batch seq stored in the run's segments, in file order (duplicates kept)."""
     from pipeline.archive.reader import open_run
-    from pipeline.recorder import peek_batch
+    from pipeline.record import peek_batch
 
     out: dict[str, list[int]] = {}
     for _, info, message in open_run(run_dir, strict=True).iter_raw(("tx",)):

@@ -88,7 +88,7 @@ def test_full_disk_is_reported_in_one_line_with_a_summary(procs: Procs, tiny_dis
 
 def mcap_seqs_lenient(run_dir: Path) -> dict[str, list[int]]:
     from pipeline.archive.reader import open_run
-    from pipeline.recorder import peek_batch
+    from pipeline.record import peek_batch
 
     out: dict[str, list[int]] = {}
     for _, info, message in open_run(run_dir, strict=False).iter_raw(("tx",)):

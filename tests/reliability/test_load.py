@@ -42,7 +42,7 @@ def _compressed_bytes_per_row(run_dir: Path) -> float:
     import lz4.frame
 
     from pipeline.archive.reader import open_run
-    from pipeline.recorder import peek_batch
+    from pipeline.record import peek_batch
 
     blobs, rows = [], 0
     for _, _, message in open_run(run_dir, strict=True).iter_raw(("tx",)):

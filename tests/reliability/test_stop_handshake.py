@@ -24,7 +24,7 @@ def _acks(recorder) -> list[tuple[str, int]]:
 
 
 def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> None:
-    from pipeline.recorder import RecordConfig, Recorder
+    from pipeline.record import RecordConfig, Recorder
 
     recorder = Recorder(RecordConfig(run_id="h", out=tmp_path, until_collectors_stop=2))
     for cid in ("c0", "c1", "c2"):

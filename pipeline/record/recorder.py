@@ -1,61 +1,11 @@
-"""``loco record``: transition batches and events from Zenoh into MCAP segments, with exact accounting.
+"""The recorder: validation of every payload, the loop, the manifest and the stop condition.
 
-Subscriptions (all ``zenoh.ext`` where it matters):
-
-* ``loco/<run>/tx/*``: an advanced subscriber with history (a late or restarted recorder fetches up
-  to ``--history`` batches from every collector's cache as soon as it detects the publisher) and
-  recovery by periodic queries (a gap in Zenoh's sequence numbers is re-requested from the cache, and
-  every ``--recovery-period-s`` the cache is asked for anything after the last batch received); a
-  sample-miss listener reports what Zenoh could not recover. Gaps that stay open longer than
-  ``--replay-after-s`` are asked for again through the collector's own replay queryable
-  (``loco/<run>/replay/<collector>``): measured here, Zenoh's history on a restarted recorder
-  sometimes returns nothing for a publisher.
-* ``loco/<run>/ev/*``: the same for events (start, episode_end, heartbeat, stop, error), with
-  heartbeat-based recovery.
-* ``loco/<run>/alive/*``: liveliness; a collector whose token disappears without a stop event is
-  marked ``lost`` (with the last ``seq`` seen).
-
-Every payload is validated with :func:`schemas.decode` (events: :func:`schemas.decode_event`) and its
-header checked against the key it came on. Bad ones are counted, reported on stderr (rate-limited)
-and written unchanged to the quarantine channel; the recorder keeps going. Good ones are written as
-they came (no re-encoding) through :class:`pipeline.archive.writer.SegmentWriter` on a thread of its
-own (compression, CRC and file writes overlap with receiving and validating), chunks flushed at least
-every ``--flush-s``, segments rotated by size and age. Zenoh's callback threads only copy the payload
-into a bounded queue; the loop that drains it never calls into Zenoh (replay queries go out from a
-helper thread), so back-pressure can never close a cycle through Zenoh's threads.
-
-Accounting per collector (``runs/<run>/manifest.json``, a :class:`schemas.RunManifest` rewritten
-atomically every ``--manifest-s`` and on exit): batches ``received`` and ``recovered`` (Zenoh does not
-say which samples came from a cache, so a batch counts as recovered when it came through the replay
-queryable, fills a gap below the highest ``seq`` already seen, or was created before this recorder
-subscribed, i.e. it came from the collector's cache as history), ``duplicates`` dropped, ``missing`` /
-``gaps`` in ``0..last_seq``, ``quarantined`` payloads, ``transitions`` (rows), ``lost`` and ``stopped``.
-
-Restart: a recorder started on a run directory that already holds segments reads them first (finished
-or not; an unfinished one is read up to its last complete chunk) to rebuild the accounting, then
-opens the next segment; history from the collectors' caches (and their replay queryables) fills what
-the killed recorder missed, within the caches' depth (``loco collect --cache-depth``, 256 batches).
-
-It stops on SIGINT / SIGTERM, after ``--seconds``, or with ``--until-collectors-stop N`` once N
-collectors have sent stop (or have been lost for ``--lost-grace-s``) and no stopped collector has
-missing batches (waiting at most ``--stop-grace-s`` for late ones); and after a write error (disk
-full: exit code 1, ``"exit": "write_error"``). The last stdout line is a JSON summary.
-
-Confirmation: to a collector that sent stop and whose batches ``0..last_seq`` are all here, the recorder
-puts ``loco/<run>/ack/<collector>`` (every 0.5 s while its token is up). A stopped collector keeps its
-session, cache and replay queryable up until it gets one (at most ``loco collect --linger-s``), so gaps
-that are still open at the stop (a link cut near the end) can be filled; with
-``--until-collectors-stop`` the recorder, once done, waits up to ``--ack-wait-s`` for the confirmed
-collectors to leave.
-
-Example::
-
-    loco record --run-id demo --out runs --until-collectors-stop 3
+See :mod:`pipeline.record` for what it promises; :mod:`.transport` holds its Zenoh side,
+:mod:`.accounting` its per-collector counts, :mod:`.stage` the writer thread.
 """
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import json
 import os
@@ -63,257 +13,26 @@ import queue
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass, field
-from datetime import timedelta
+from dataclasses import asdict
 from pathlib import Path
-from typing import Annotated, Any, Literal
-
-import tyro
+from typing import Any
 
 from pipeline.archive.errors import ArchiveWriteError
-from pipeline.bus import BusConfig, ack_key, alive_key, collector_of, ev_key, open_session, replay_key, tx_key
+from pipeline.bus import ack_key, collector_of, open_session, replay_key, tx_key
 from pipeline.cliutil import entry_point, parse, stop_on_signals
 from pipeline.errors import UserError
 from pipeline.provenance import git_rev, to_jsonable
-from schemas import ID_PATTERN, CollectorAccount, RunManifest, SchemaError, decode, decode_event
+from pipeline.record import transport
+from pipeline.record.accounting import CollectorState, peek_batch
+from pipeline.record.config import RecordConfig
+from pipeline.record.stage import Items, WriteStage
+from schemas import ID_PATTERN, RunManifest, SchemaError, decode, decode_event
 
 _FAR = 1 << 62
 
 
-@dataclass(frozen=True)
-class RecordConfig:
-    """Record a run's transition batches and events from Zenoh into MCAP segments."""
-
-    run_id: str = "dev"
-    """Run to record (subscribes to ``loco/<run_id>/...``)."""
-    out: Path = Path("runs")
-    """Parent directory; segments and manifest.json go to ``<out>/<run_id>/``."""
-    history: int = 256
-    """Batches to fetch from each collector's cache when it is (re)discovered (late join / restart)."""
-    compression: Literal["zstd", "lz4", "none"] = "lz4"
-    """MCAP chunk compression."""
-    chunk_mb: float = 4.0
-    """Uncompressed chunk size (MiB)."""
-    segment_mb: float = 256.0
-    """Rotate to a new segment at this size (MiB)."""
-    segment_s: float = 600.0
-    """Rotate to a new segment at this age (s)."""
-    flush_s: float = 1.0
-    """Flush the open chunk at least this often (s): what a killed recorder can lose from disk."""
-    manifest_s: float = 1.0
-    """Rewrite manifest.json this often (s)."""
-    queue_size: int = 64
-    """Messages buffered between Zenoh's callbacks and validation before Zenoh is back-pressured."""
-    write_queue: int = 8
-    """Validated messages buffered before the MCAP writer thread."""
-    until_collectors_stop: int | None = None
-    """Exit once this many collectors sent stop (or were lost) and nothing they published is missing."""
-    recovery_period_s: float = 1.0
-    """Zenoh recovery: query each collector's cache this often (s) for batches after the last received."""
-    replay_after_s: float = 1.0
-    """Ask a collector to re-send (``loco/<run>/replay/<collector>``) batches missing this long (s)."""
-    lost_grace_s: float = 10.0
-    """With --until-collectors-stop: a lost collector counts as finished only after this long (s)
-    without its liveliness token (a collector cut off by a network partition comes back)."""
-    stop_grace_s: float = 10.0
-    """With --until-collectors-stop: how long to wait for missing batches after the last stop (s)."""
-    ack_wait_s: float = 2.0
-    """With --until-collectors-stop, once done: keep confirming (``loco/<run>/ack/<collector>``) to the
-    stopped collectors until they have left (liveliness token gone), at most this long (s)."""
-    seconds: float | None = None
-    """Exit after this long (s)."""
-    attach_mjcf: bool = True
-    """Attach the Go1 MJCF to every segment."""
-    bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
-
-
-# ------------------------------------------------------------------------------------ accounting
-
-
-class SeqSet:
-    """A set of non-negative ints stored as sorted disjoint inclusive ranges (cheap for sequences)."""
-
-    def __init__(self) -> None:
-        self._lo: list[int] = []
-        self._hi: list[int] = []
-        self.count = 0
-
-    def __contains__(self, seq: int) -> bool:
-        i = bisect.bisect_right(self._lo, seq) - 1
-        return i >= 0 and seq <= self._hi[i]
-
-    @property
-    def max(self) -> int:
-        """Largest member, -1 when empty."""
-        return self._hi[-1] if self._hi else -1
-
-    def add(self, seq: int) -> bool:
-        """Add ``seq``; False if it was already there."""
-        lo, hi = self._lo, self._hi
-        if hi and seq == hi[-1] + 1:  # the common case: the next batch in order
-            hi[-1] = seq
-            self.count += 1
-            return True
-        i = bisect.bisect_right(lo, seq) - 1
-        if i >= 0 and seq <= hi[i]:
-            return False
-        joins_left = i >= 0 and hi[i] == seq - 1
-        joins_right = i + 1 < len(lo) and lo[i + 1] == seq + 1
-        if joins_left and joins_right:
-            hi[i] = hi[i + 1]
-            del lo[i + 1], hi[i + 1]
-        elif joins_left:
-            hi[i] = seq
-        elif joins_right:
-            lo[i + 1] = seq
-        else:
-            lo.insert(i + 1, seq)
-            hi.insert(i + 1, seq)
-        self.count += 1
-        return True
-
-    def gaps(self, last: int) -> list[tuple[int, int]]:
-        """Inclusive ranges of ``0..last`` not in the set."""
-        out: list[tuple[int, int]] = []
-        nxt = 0
-        for lo, hi in zip(self._lo, self._hi):
-            if lo > last:
-                break
-            if lo > nxt:
-                out.append((nxt, lo - 1))
-            nxt = max(nxt, hi + 1)
-        if nxt <= last:
-            out.append((nxt, last))
-        return out
-
-
-@dataclass
-class _Collector:
-    """Mutable per-collector state behind a :class:`CollectorAccount`."""
-
-    seen: SeqSet = field(default_factory=SeqSet)
-    received: int = 0
-    recovered: int = 0
-    duplicates: int = 0
-    quarantined: int = 0
-    transitions: int = 0
-    stop_last_seq: int = -1
-    stop_transitions: int | None = None
-    stopped: bool = False
-    lost: bool = False
-    alive: bool = False
-    start: dict[str, Any] | None = None
-    heartbeat: dict[str, Any] | None = None
-    gap_since: float | None = None
-    lost_since: float | None = None
-    replay_at: float = 0.0
-    replayed: int = 0
-    ack_at: float = 0.0
-    acks: int = 0
-
-    @property
-    def last_seq(self) -> int:
-        return max(self.seen.max, self.stop_last_seq)
-
-    def account(self) -> CollectorAccount:
-        gaps = self.seen.gaps(self.last_seq)
-        return CollectorAccount(
-            received=self.received, recovered=self.recovered, duplicates=self.duplicates,
-            missing=sum(b - a + 1 for a, b in gaps), gaps=tuple(gaps), quarantined=self.quarantined,
-            transitions=self.transitions, last_seq=self.last_seq, lost=self.lost and not self.stopped,
-            stopped=self.stopped,
-        )
-
-
-def peek_batch(data: bytes | memoryview) -> tuple[int, int, int]:
-    """``(seq, rows, created_unix_ns)`` of a stored, already validated transition batch (no checks)."""
-    import pyarrow as pa
-
-    reader = pa.ipc.open_stream(pa.BufferReader(pa.py_buffer(data)))
-    meta = reader.schema.metadata or {}
-    rows = reader.read_next_batch().num_rows
-    return int(meta[b"loco.seq"]), rows, int(meta.get(b"loco.created_unix_ns", b"0"))
-
-
-# -------------------------------------------------------------------------------------- recorder
-
-
-class _Items:
-    """Bounded hand-over from Zenoh's callback threads to the recorder's loop."""
-
-    def __init__(self, size: int) -> None:
-        self.queue: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=max(1, size))
-        self.closing = threading.Event()
-
-    def put(self, item: tuple[Any, ...]) -> None:
-        while not self.closing.is_set():
-            try:
-                self.queue.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
-
-
-class _WriteStage:
-    """Runs the :class:`SegmentWriter` calls on a thread of their own, in submission order.
-
-    Compression, CRCs and file writes release the GIL, so writing overlaps with receiving and
-    validating the next batches. A write error stops the stage; :attr:`error` holds it and
-    :meth:`submit` raises it.
-    """
-
-    def __init__(self, writer: Any, size: int) -> None:
-        self.writer = writer
-        self.queue: queue.Queue[tuple[str, tuple[Any, ...]] | None] = queue.Queue(maxsize=max(1, size))
-        self.error: BaseException | None = None
-        self.first_batch: float | None = None
-        self.last_batch: float | None = None
-        self.thread = threading.Thread(target=self._loop, name="mcap-writer", daemon=True)
-        self.thread.start()
-
-    def submit(self, method: str, *args: Any) -> None:
-        """Queue ``writer.<method>(*args)`` (blocks while the stage is full)."""
-        while True:
-            if self.error is not None:
-                raise self.error
-            try:
-                self.queue.put((method, args), timeout=0.1)
-                return
-            except queue.Full:
-                continue
-
-    def _loop(self) -> None:
-        while True:
-            op = self.queue.get()
-            if op is None:
-                return
-            method, args = op
-            try:
-                getattr(self.writer, method)(*args)
-                if method == "write_batch":
-                    self.last_batch = time.perf_counter()
-                    if self.first_batch is None:
-                        self.first_batch = self.last_batch
-            except BaseException as err:  # ArchiveWriteError (disk full, I/O error), anything else
-                self.error = err
-                while True:  # unblock submitters; nothing more gets written
-                    try:
-                        self.queue.get_nowait()
-                    except queue.Empty:
-                        break
-                return
-
-    def close(self) -> None:
-        """Write everything queued, then finish the open segment."""
-        if self.thread.is_alive():
-            self.queue.put(None)
-            self.thread.join()
-        if self.error is None:
-            self.writer.close()
-
-
 class Recorder:
-    """The recorder's state and loop (see the module docstring). ``run()`` returns the summary."""
+    """The recorder's state and loop (see :mod:`pipeline.record`). ``run()`` returns the summary."""
 
     def __init__(self, cfg: RecordConfig, stop: threading.Event | None = None) -> None:
         if not ID_PATTERN.fullmatch(cfg.run_id):
@@ -329,7 +48,7 @@ class Recorder:
         self.cfg = cfg
         self.stop = stop or threading.Event()
         self.run_dir = Path(cfg.out) / cfg.run_id
-        self.collectors: dict[str, _Collector] = {}
+        self.collectors: dict[str, CollectorState] = {}
         self.unattributed_quarantine = 0
         self.zenoh_missed = 0
         self.errors: list[str] = []
@@ -341,17 +60,17 @@ class Recorder:
         self.batches_written = 0
         self._last_report = 0.0
         self._suppressed = 0
-        self._items = _Items(cfg.queue_size)
+        self._items = Items(cfg.queue_size)
         self._replays: queue.Queue[tuple[str, str, Any] | None] = queue.Queue()  # ("get"|"put", key, arg)
         self.subscribed_ns = _FAR
         self.exit_reason = "signal"
         self.manifest_error: OSError | None = None
 
     # ------------------------------------------------------------------ helpers
-    def _collector(self, collector_id: str) -> _Collector:
+    def _collector(self, collector_id: str) -> CollectorState:
         state = self.collectors.get(collector_id)
         if state is None:
-            state = self.collectors[collector_id] = _Collector()
+            state = self.collectors[collector_id] = CollectorState()
         return state
 
     def _error(self, line: str) -> None:
@@ -556,7 +275,7 @@ class Recorder:
             self._replays.put(("get", selector, tx_key(self.cfg.run_id, collector_id)))
             state.replayed += 1
 
-    def _complete(self, state: _Collector) -> bool:
+    def _complete(self, state: CollectorState) -> bool:
         """The collector sent stop and every batch up to its last seq is here."""
         return state.stopped and not state.seen.gaps(state.last_seq)
 
@@ -573,35 +292,6 @@ class Recorder:
             state.acks += 1
             payload = json.dumps({"last_seq": state.last_seq}).encode()
             self._replays.put(("put", ack_key(self.cfg.run_id, collector_id), payload))
-
-    def _replay_loop(self, session: Any) -> None:
-        """Send the replay queries queued by :meth:`_request_replays` (replies join the item queue) and
-        the acks queued by :meth:`_send_acks` (``CongestionControl.DROP``: this thread never blocks)."""
-        import zenoh
-
-        put = self._items.put
-        while True:
-            request = self._replays.get()
-            if request is None:
-                return
-            verb, selector, arg = request
-            if verb == "put":
-                try:
-                    session.put(selector, arg, congestion_control=zenoh.CongestionControl.DROP)
-                except Exception as err:
-                    put(("note", f"ack on {selector} failed: {err}"))
-                continue
-            key = arg
-
-            def on_reply(reply: Any, key: str = key) -> None:
-                sample = reply.ok
-                if sample is not None:
-                    put(("replay", key, sample.payload.to_bytes(), time.time_ns()))
-
-            try:
-                session.get(selector, on_reply, consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0)
-            except Exception as err:
-                put(("note", f"replay query {selector} failed: {err}"))
 
     # ------------------------------------------------------------------ manifest
     def segments(self) -> tuple[str, ...]:
@@ -686,9 +376,6 @@ class Recorder:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> dict[str, Any]:
-        import zenoh
-        from zenoh import ext
-
         from pipeline.archive.writer import SegmentWriter, WriterConfig
 
         cfg = self.cfg
@@ -703,22 +390,8 @@ class Recorder:
             ),
             run_config=to_jsonable(asdict(cfg)),
         )
-        self.stage = _WriteStage(writer, cfg.write_queue)
+        self.stage = WriteStage(writer, cfg.write_queue)
         items = self._items
-        put = items.put
-
-        def on_tx(sample: zenoh.Sample) -> None:
-            put(("tx", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
-
-        def on_ev(sample: zenoh.Sample) -> None:
-            put(("ev", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
-
-        def on_alive(sample: zenoh.Sample) -> None:
-            put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
-
-        def on_miss(miss: Any) -> None:
-            put(("miss", str(miss.source), int(miss.nb)))
-
         session = open_session(cfg.bus)
         declared: list[Any] = []
         started = time.perf_counter()
@@ -727,22 +400,9 @@ class Recorder:
         leave_by: float | None = None  # once --until-collectors-stop is met: until the acked have left
         try:
             self.subscribed_ns = time.time_ns()
-            history = ext.HistoryConfig(detect_late_publishers=True, max_samples=max(cfg.history, 1))
-            recovery = ext.RecoveryConfig(heartbeat=None, periodic_queries=timedelta(seconds=cfg.recovery_period_s))
-            tx_sub = ext.declare_advanced_subscriber(
-                session, tx_key(cfg.run_id), on_tx, history=history, recovery=recovery, subscriber_detection=True
-            )
-            declared.append(tx_sub)
-            declared.append(tx_sub.sample_miss_listener(on_miss))
-            ev_sub = ext.declare_advanced_subscriber(
-                session, ev_key(cfg.run_id), on_ev,
-                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1024),
-                recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None), subscriber_detection=True,
-            )
-            declared.append(ev_sub)
-            declared.append(ev_sub.sample_miss_listener(on_miss))
-            declared.append(session.liveliness().declare_subscriber(alive_key(cfg.run_id), on_alive, history=True))
-            replayer = threading.Thread(target=self._replay_loop, args=(session,), name="replay", daemon=True)
+            declared = transport.declare_subscriptions(session, cfg, items.put)
+            replayer = threading.Thread(target=transport.send_loop, args=(session, self._replays, items.put),
+                                        name="replay", daemon=True)
             replayer.start()
             print(json.dumps({"recorder": "up", "run_id": cfg.run_id, "dir": str(self.run_dir),
                               "restored_batches": self.restored_batches}), flush=True)
@@ -801,9 +461,7 @@ class Recorder:
         finally:
             items.closing.set()
             self._replays.put(None)
-            for entity in reversed(declared):
-                with contextlib.suppress(Exception):
-                    entity.undeclare()
+            transport.undeclare(declared)
             session.close()
             while self.stage.error is None:  # what was already handed over is written too
                 try:
@@ -863,7 +521,10 @@ class Recorder:
 @entry_point("loco record")
 def main(argv: list[str]) -> int:
     """``loco record``: prints a JSON line when subscribed and a JSON summary when done."""
-    cfg = parse(RecordConfig, argv, "loco record", description=__doc__.split("\n\n")[0])
+    import pipeline.record
+
+    description = (pipeline.record.__doc__ or "").split("\n\n")[0]
+    cfg = parse(RecordConfig, argv, "loco record", description=description)
     summary = Recorder(cfg, stop_on_signals()).run()
     print(json.dumps(summary), flush=True)
     return 1 if summary["exit"] == "write_error" else 0

@@ -1,0 +1,114 @@
+"""The recorder's accounting: which seqs of each collector are on disk, and the counts around them."""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
+from typing import Any
+
+from schemas import CollectorAccount
+
+
+class SeqSet:
+    """A set of non-negative ints stored as sorted disjoint inclusive ranges (cheap for sequences)."""
+
+    def __init__(self) -> None:
+        self._lo: list[int] = []
+        self._hi: list[int] = []
+        self.count = 0
+
+    def __contains__(self, seq: int) -> bool:
+        i = bisect.bisect_right(self._lo, seq) - 1
+        return i >= 0 and seq <= self._hi[i]
+
+    @property
+    def max(self) -> int:
+        """Largest member, -1 when empty."""
+        return self._hi[-1] if self._hi else -1
+
+    def add(self, seq: int) -> bool:
+        """Add ``seq``; False if it was already there."""
+        lo, hi = self._lo, self._hi
+        if hi and seq == hi[-1] + 1:  # the common case: the next batch in order
+            hi[-1] = seq
+            self.count += 1
+            return True
+        i = bisect.bisect_right(lo, seq) - 1
+        if i >= 0 and seq <= hi[i]:
+            return False
+        joins_left = i >= 0 and hi[i] == seq - 1
+        joins_right = i + 1 < len(lo) and lo[i + 1] == seq + 1
+        if joins_left and joins_right:
+            hi[i] = hi[i + 1]
+            del lo[i + 1], hi[i + 1]
+        elif joins_left:
+            hi[i] = seq
+        elif joins_right:
+            lo[i + 1] = seq
+        else:
+            lo.insert(i + 1, seq)
+            hi.insert(i + 1, seq)
+        self.count += 1
+        return True
+
+    def gaps(self, last: int) -> list[tuple[int, int]]:
+        """Inclusive ranges of ``0..last`` not in the set."""
+        out: list[tuple[int, int]] = []
+        nxt = 0
+        for lo, hi in zip(self._lo, self._hi):
+            if lo > last:
+                break
+            if lo > nxt:
+                out.append((nxt, lo - 1))
+            nxt = max(nxt, hi + 1)
+        if nxt <= last:
+            out.append((nxt, last))
+        return out
+
+
+@dataclass
+class CollectorState:
+    """Mutable per-collector state behind a :class:`CollectorAccount`."""
+
+    seen: SeqSet = field(default_factory=SeqSet)
+    received: int = 0
+    recovered: int = 0
+    duplicates: int = 0
+    quarantined: int = 0
+    transitions: int = 0
+    stop_last_seq: int = -1
+    stop_transitions: int | None = None
+    stopped: bool = False
+    lost: bool = False
+    alive: bool = False
+    start: dict[str, Any] | None = None
+    heartbeat: dict[str, Any] | None = None
+    gap_since: float | None = None
+    lost_since: float | None = None
+    replay_at: float = 0.0
+    replayed: int = 0
+    ack_at: float = 0.0
+    acks: int = 0
+
+    @property
+    def last_seq(self) -> int:
+        return max(self.seen.max, self.stop_last_seq)
+
+    def account(self) -> CollectorAccount:
+        gaps = self.seen.gaps(self.last_seq)
+        return CollectorAccount(
+            received=self.received, recovered=self.recovered, duplicates=self.duplicates,
+            missing=sum(b - a + 1 for a, b in gaps), gaps=tuple(gaps), quarantined=self.quarantined,
+            transitions=self.transitions, last_seq=self.last_seq, lost=self.lost and not self.stopped,
+            stopped=self.stopped,
+        )
+
+
+def peek_batch(data: bytes | memoryview) -> tuple[int, int, int]:
+    """``(seq, rows, created_unix_ns)`` of a stored, already validated transition batch (no checks)."""
+    import pyarrow as pa
+
+    reader = pa.ipc.open_stream(pa.BufferReader(pa.py_buffer(data)))
+    meta = reader.schema.metadata or {}
+    rows = reader.read_next_batch().num_rows
+    return int(meta[b"loco.seq"]), rows, int(meta.get(b"loco.created_unix_ns", b"0"))
