@@ -32,8 +32,6 @@ from learners import registry
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 
-REPO = Path(__file__).resolve().parent.parent
-SHIPPED_EXPERT = REPO / "checkpoints" / "expert"
 PLAN_VARIANTS = tuple(v for v in registry.PLAN_VARIANTS if v != "oracle")
 """What the demo plans with: every controller but the oracle (MuJoCo as the model runs at 1-2 Hz)."""
 
@@ -159,15 +157,15 @@ def run_demo(cfg: DemoConfig) -> dict:
     steps = Steps(run_dir)
     ckpt = run_dir / "checkpoints"
     policy = cfg.policy
-    if policy == "expert" and not (SHIPPED_EXPERT / "latest").exists():
+    from learners.store import locate  # torch: only when the demo runs
+
+    if policy == "expert" and locate(registry.EXPERT) is None:
         print("[demo] no shipped expert checkpoint: collecting with the scripted gait", flush=True)
         policy = "scripted"
     if cfg.from_archive is None:
         launch = ["launch", "--run-id", run_id, "--out", str(cfg.out), "--collectors", "2", "--envs", str(scale.envs),
                   "--policy", policy, "--noise", str(cfg.noise), "--transitions", str(scale.transitions),
                   "--episode-s", str(scale.episode_s), "--no-progress"]
-        if policy == "expert":
-            launch += ["--checkpoint", str(SHIPPED_EXPERT / "latest")]
         steps.run("launch", launch)
     steps.run("info", ["info", str(run_dir), "--json"], check=False)
     for seed in scale.seeds:
@@ -190,12 +188,9 @@ def run_demo(cfg: DemoConfig) -> dict:
             for variant in PLAN_VARIANTS:
                 args = ["plan", "--variant", variant, "--preset", "realtime", "--seconds", str(scale.plan_seconds),
                         "--episodes", str(scale.plan_episodes),
-                        "--rrd", str(run_dir / "plan" / f"{variant}.rrd"), "--out", str(run_dir / "plan")]
-                if variant == "expert":
-                    args += ["--checkpoints", str(REPO / "checkpoints")]
-                else:
-                    args += ["--from-zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--cache-dir",
-                             str(run_dir / "plan" / "fetched")]
+                        "--rrd", str(run_dir / "plan" / f"{variant}.rrd"), "--out", str(run_dir / "plan"),
+                        "--from-zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--cache-dir",
+                        str(run_dir / "plan" / "fetched")]  # the expert too: the server ships it
                 steps.run(f"plan_{variant}", args, check=variant != "expert" or policy == "expert")
         finally:
             _stop(server)

@@ -54,7 +54,7 @@ class CollectConfig:
     policy: PolicyKind = "scripted"
     """Which policy drives the robots: the PPO expert checkpoint, the scripted trot or random actions."""
     checkpoint: Path | None = None
-    """Expert checkpoint directory (default: the learner's checkpoints/expert/latest)."""
+    """Expert checkpoint: store root, its ``expert/`` dir or a version dir (default: the shipped expert)."""
     noise: float = 0.0
     """Std of Gaussian exploration noise added to each action (the noiseless one goes to policy_action)."""
     batch: int = 64

@@ -6,8 +6,9 @@ the executed and the noiseless policy action (the latter goes into the ``policy_
 
 * ``scripted``: :class:`pipeline.sim.policies.ScriptedTrot`, an open-loop trot following the command.
 * ``random``: :class:`pipeline.sim.policies.RandomPolicy`, smoothed Gaussian joint offsets.
-* ``expert``: the PPO expert, ``learners.ppo.policy.load_actor(checkpoint)`` (weights loaded with
-  ``torch.load(weights_only=True)``); imported lazily, since the learners package is optional here.
+* ``expert``: the PPO expert, ``learners.ppo.policy.load_actor(checkpoint)`` (the store's search path:
+  this checkpoint, else the shipped expert; weights loaded with ``torch.load(weights_only=True)``);
+  imported lazily, since the learners package is optional here.
 """
 
 from __future__ import annotations
@@ -94,17 +95,11 @@ def _load_expert(checkpoint: Path | None) -> tuple[_Base, PolicyInfo]:
     try:
         from learners.ppo import policy as module  # lazy: torch loads only for the expert (DESIGN: allowed)
     except ImportError as err:
-        where = checkpoint if checkpoint is not None else "the default location"
+        where = checkpoint if checkpoint is not None else "the shipped location"
         raise UserError(f"no expert checkpoint at {where} (the PPO learner is not available: {err})") from None
-    path = Path(checkpoint) if checkpoint is not None else Path(module.DEFAULT_EXPERT)
-    if not path.exists():
-        raise UserError(f"no expert checkpoint at {path}; train one with `loco train-expert`")
-    expert = module.load_actor(path)
-    manifest = getattr(expert, "manifest", None)
-    version = getattr(manifest, "version", None)
-    variant = getattr(manifest, "variant", "expert")
-    policy_id = f"{variant}/{version}" if version is not None else "expert"
-    return expert, PolicyInfo(policy_id, getattr(expert, "obs_config", None), path)
+    expert = module.load_actor(checkpoint)  # the store's search path: this path, else the shipped expert
+    manifest = expert.manifest
+    return expert, PolicyInfo(f"{manifest.variant}/{manifest.version}", expert.obs_config, expert.path)
 
 
 def load_policy(
@@ -119,7 +114,7 @@ def load_policy(
 
     Args:
         kind: ``expert``, ``scripted`` or ``random``.
-        checkpoint: expert checkpoint directory (``None``: the learner's default ``checkpoints/expert/latest``).
+        checkpoint: expert checkpoint (store root, ``expert/`` dir or version dir; ``None``: the shipped expert).
         num_envs: N robots.
         noise_std: Gaussian exploration noise added to every action.
         seed: seeds the random policy and the noise.

@@ -42,6 +42,8 @@ PLAN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *BASELINES)
 """Every controller ``loco plan --variant`` runs."""
 EXPERT = "expert"
 """Store name of the PPO expert."""
+STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, EXPERT)
+"""Everything the checkpoint store holds and :func:`build` rebuilds."""
 FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag")
 """Full-state forward models (open-loop rollout training applies to these)."""
 LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id")
@@ -134,15 +136,20 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
 
 
 def build(variant: str, model_cfg: Any = None) -> nn.Module:
-    """Build an untrained module by name: a dynamics variant or a head.
+    """Build an untrained module by name: a dynamics variant, a head or the PPO expert's actor.
 
     Args:
-        variant: one of :data:`LEARN_VARIANTS`.
+        variant: one of :data:`STORE_VARIANTS`.
         model_cfg: a config object, its JSON dict (as stored in a checkpoint; ``{}``: the class
             defaults), or ``None`` for the class defaults. What ``loco learn`` trains is
-            ``build(variant, default_config(variant))``.
+            ``build(variant, default_config(variant))``. The expert's is its actor spec dict
+            (``learners.ppo.checkpoint.spec_to_config``).
     """
-    check(variant)
+    check(variant, STORE_VARIANTS)
+    if variant == EXPERT:
+        from learners.ppo.checkpoint import build_actor
+
+        return build_actor(dict(model_cfg or {}))
     if model_cfg is None or (isinstance(model_cfg, dict) and not model_cfg):
         cfg = None if variant in DYNAMICS_VARIANTS else config_class(variant)()
     elif isinstance(model_cfg, dict):
@@ -166,6 +173,7 @@ __all__ = [
     "LEARN_VARIANTS",
     "LNN_FULL",
     "PLAN_VARIANTS",
+    "STORE_VARIANTS",
     "Baseline",
     "DynamicsVariant",
     "HeadName",

@@ -33,6 +33,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -44,7 +45,7 @@ from torch import nn
 from pipeline.bus import BusConfig, ckpt_key, open_session
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
-from pipeline.provenance import git_rev, sha256_bytes, sha256_file
+from pipeline.provenance import git_rev, package_path, sha256_bytes, sha256_file
 from schemas.manifest import CheckpointManifest
 
 WEIGHTS_FILE = "weights.pt"
@@ -74,63 +75,46 @@ def _atomic_write(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
+    os.chmod(tmp, 0o644)  # mkstemp makes it private; checkpoints are ordinary files
     os.replace(tmp, path)
 
 
-def save_checkpoint(
+def encode_weights(state_dict: dict[str, torch.Tensor], variant: str, model_cfg: dict[str, Any]) -> bytes:
+    """``weights.pt`` bytes: ``torch.save({"state_dict", "config": {"variant", "model_cfg"}})`` of CPU tensors."""
+    state = {k: v.detach().cpu().clone() for k, v in state_dict.items()}
+    buf = io.BytesIO()
+    torch.save({"state_dict": state, "config": {"variant": variant, "model_cfg": model_cfg}}, buf)
+    return buf.getvalue()
+
+
+def write_version(
     root: Path,
-    variant: str,
-    module: nn.Module,
-    model_cfg: dict[str, Any],
+    manifest: CheckpointManifest,
+    weights: bytes,
     *,
-    train_config: dict[str, Any] | None = None,
-    data_hash: str = "unknown",
-    samples: int = 0,
-    wall_time_s: float = 0.0,
-    metrics: dict[str, float] | None = None,
     extra_files: dict[str, bytes] | None = None,
-    version: int | None = None,
+    forced: bool = False,
+    point_latest: bool = True,
 ) -> Path:
-    """Write a new checkpoint version and point ``latest`` at it.
+    """Write ``<root>/<variant>/<version>/`` (temp dir + rename) and, by default, point ``latest`` at the newest.
 
     Args:
-        root: checkpoint root (``checkpoints``).
-        variant: ``bnn``, ``lnn_fd``, ..., ``estimator``, ``actuator``, ``dreamer``.
-        module: the trained module; its ``state_dict`` (CPU tensors) is saved.
-        model_cfg: the config dict that rebuilds the module (``learners.registry.build``).
-        train_config: recorded in the manifest's ``config`` (with ``model_cfg``).
-        data_hash, samples, wall_time_s, metrics: manifest fields (non-finite metrics dropped).
-        extra_files: more files for the version directory (e.g. ``metrics.csv``).
-        version: force a version number (default: newest + 1).
+        manifest: its ``sha256`` must be that of ``weights`` (checked).
+        forced: the manifest's version must be used as is (error if taken); else the next free one.
+        point_latest: rewrite ``latest`` (False: leave it, e.g. for a ``best`` snapshot).
 
     Returns:
         the version directory.
     """
-    import math
-
+    if sha256_bytes(weights) != manifest.sha256:
+        raise CheckpointError(f"{manifest.variant}/{manifest.version}: manifest sha256 is not that of the weights")
     root = Path(root)
+    variant, version = manifest.variant, manifest.version
     (root / variant).mkdir(parents=True, exist_ok=True)
-    forced = version is not None
-    version = (max(versions(root, variant), default=-1) + 1) if version is None else version
-    state = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
-    buf = io.BytesIO()
-    torch.save({"state_dict": state, "config": {"variant": variant, "model_cfg": model_cfg}}, buf)
-    weights = buf.getvalue()
-    manifest = CheckpointManifest(
-        variant=variant,
-        version=version,
-        created_unix_ns=time.time_ns(),
-        git_rev=git_rev(),
-        config={"model_cfg": model_cfg, **(train_config or {})},
-        data_hash=data_hash or "unknown",
-        samples=int(samples),
-        wall_time_s=float(wall_time_s),
-        metrics={k: float(v) for k, v in (metrics or {}).items() if isinstance(v, int | float) and math.isfinite(v)},
-        weights_file=WEIGHTS_FILE,
-        sha256=sha256_bytes(weights),
-    )
+    _refuse_old_layout(root / variant)
     tmp = Path(tempfile.mkdtemp(dir=root / variant, prefix=f".v{version}-"))
-    (tmp / WEIGHTS_FILE).write_bytes(weights)
+    tmp.chmod(0o755)  # mkdtemp makes it private; a checkpoint is an ordinary directory
+    (tmp / manifest.weights_file).write_bytes(weights)
     (tmp / MANIFEST_FILE).write_text(manifest.to_json())
     for name, data in (extra_files or {}).items():
         (tmp / name).write_bytes(data)
@@ -146,8 +130,80 @@ def save_checkpoint(
             version += 1
             manifest = dataclasses.replace(manifest, version=version)
             (tmp / MANIFEST_FILE).write_text(manifest.to_json())
-    _atomic_write(root / variant / LATEST_FILE, f"{max(versions(root, variant))}\n".encode())
+    if point_latest:
+        _atomic_write(root / variant / LATEST_FILE, f"{max(versions(root, variant))}\n".encode())
     return final
+
+
+def write_tag(root: Path, variant: str, tag: str, version: int) -> None:
+    """Point the text file ``<root>/<variant>/<tag>`` (``latest``, ``best``) at ``version``, atomically."""
+    if not (Path(root) / variant / str(version) / MANIFEST_FILE).is_file():
+        raise CheckpointError(f"no checkpoint {variant}/{version} under {root} to tag {tag!r}")
+    _atomic_write(Path(root) / variant / tag, f"{int(version)}\n".encode())
+
+
+def update_metrics(path_or_dir: Path, metrics: dict[str, float]) -> CheckpointManifest:
+    """Merge ``metrics`` into a checkpoint's manifest (the weights and their sha256 are unchanged)."""
+    d = resolve_dir(path_or_dir)
+    manifest = CheckpointManifest.from_json((d / MANIFEST_FILE).read_text())
+    new = dataclasses.replace(manifest, metrics={**manifest.metrics, **{k: float(v) for k, v in metrics.items()}})
+    _atomic_write(d / MANIFEST_FILE, new.to_json().encode())
+    return new
+
+
+def save_checkpoint(
+    root: Path,
+    variant: str,
+    module: nn.Module,
+    model_cfg: dict[str, Any],
+    *,
+    train_config: dict[str, Any] | None = None,
+    data_hash: str = "unknown",
+    samples: int = 0,
+    wall_time_s: float = 0.0,
+    metrics: dict[str, float] | None = None,
+    extra_files: dict[str, bytes] | None = None,
+    version: int | None = None,
+    revision: str | None = None,
+    point_latest: bool = True,
+) -> Path:
+    """Write a new checkpoint version and point ``latest`` at it.
+
+    Args:
+        root: checkpoint root (``checkpoints``).
+        variant: ``bnn``, ``lnn_fd``, ..., ``estimator``, ``actuator``, ``dreamer``, ``expert``.
+        module: the trained module; its ``state_dict`` (CPU tensors) is saved.
+        model_cfg: the config dict that rebuilds the module (``learners.registry.build``).
+        train_config: recorded in the manifest's ``config`` (with ``model_cfg``).
+        data_hash, samples, wall_time_s, metrics: manifest fields (non-finite metrics dropped).
+        extra_files: more files for the version directory (e.g. ``metrics.csv``).
+        version: force a version number (default: newest + 1).
+        revision: git revision to record (default: this checkout's).
+        point_latest: move ``latest`` to the newest version (False: leave it).
+
+    Returns:
+        the version directory.
+    """
+    import math
+
+    root = Path(root)
+    forced = version is not None
+    version = (max(versions(root, variant), default=-1) + 1) if version is None else version
+    weights = encode_weights(module.state_dict(), variant, model_cfg)
+    manifest = CheckpointManifest(
+        variant=variant,
+        version=version,
+        created_unix_ns=time.time_ns(),
+        git_rev=git_rev() if revision is None else revision,
+        config={"model_cfg": model_cfg, **(train_config or {})},
+        data_hash=data_hash or "unknown",
+        samples=int(samples),
+        wall_time_s=float(wall_time_s),
+        metrics={k: float(v) for k, v in (metrics or {}).items() if isinstance(v, int | float) and math.isfinite(v)},
+        weights_file=WEIGHTS_FILE,
+        sha256=sha256_bytes(weights),
+    )
+    return write_version(root, manifest, weights, extra_files=extra_files, forced=forced, point_latest=point_latest)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -182,30 +238,79 @@ class Checkpoint:
         return module.eval()
 
 
+OLD_EXPERT_WEIGHTS = "actor.pt"
+"""Weights file of the pre-store PPO expert layout (``<dir>/latest/{actor.pt,manifest.json}``)."""
+
+
+def old_layout_message(path: Path) -> str:
+    """The one-line error for a checkpoint in the old PPO expert layout, with the command that converts it."""
+    p = Path(path)
+    root = p.parent.parent if p.name in (LATEST_FILE, "best") else p.parent
+    return (f"{p} is an old-layout PPO expert checkpoint (actor.pt); convert it to the store with "
+            f"`loco convert-expert {p} --out {root}` (or `python -m learners.ppo.checkpoint {p} --out {root}`)")
+
+
+def _refuse_old_layout(p: Path) -> None:
+    if (p / OLD_EXPERT_WEIGHTS).is_file() or (p / LATEST_FILE).is_dir():
+        raise CheckpointError(old_layout_message(p))
+
+
 def resolve_dir(path_or_dir: Path, version: int | str | None = None) -> Path:
-    """``checkpoints/<variant>`` (-> its latest, or ``version``), a version dir, or a weights file
-    -> the version directory."""
+    """``checkpoints/<variant>`` (-> its ``latest``, or ``version``: a number or a tag file such as
+    ``best``), a version dir, or a weights file -> the version directory.
+
+    Raises:
+        FileNotFoundError: nothing there; CheckpointError: the old PPO expert layout (with the
+        command that converts it).
+    """
     p = Path(path_or_dir)
     if p.is_file():
-        return p.parent
+        p = p.parent
     if not p.exists():
         raise FileNotFoundError(f"no checkpoint at {p}")
+    _refuse_old_layout(p)
     if (p / MANIFEST_FILE).is_file():
         return p
-    if version is not None and version != "latest":
-        d = p / str(version)
-        if not d.is_dir():
-            raise FileNotFoundError(f"no checkpoint version {version} under {p}")
-        return d
-    latest = p / LATEST_FILE
-    if latest.is_file():
-        d = p / latest.read_text().strip()
-        if (d / MANIFEST_FILE).is_file():
-            return d
-    vs = versions(p.parent, p.name)
-    if not vs:
-        raise FileNotFoundError(f"no checkpoint versions under {p}")
-    return p / str(vs[-1])
+    tag = LATEST_FILE if version is None else str(version)
+    if not tag.isdigit():
+        tag_file = p / tag
+        if tag_file.is_file():
+            d = p / tag_file.read_text().strip()
+            if (d / MANIFEST_FILE).is_file():
+                return d
+        if tag != LATEST_FILE:
+            raise FileNotFoundError(f"no checkpoint tagged {tag!r} under {p}")
+        vs = versions(p.parent, p.name)
+        if not vs:
+            raise FileNotFoundError(f"no checkpoint versions under {p}")
+        return p / str(vs[-1])
+    d = p / tag
+    if not (d / MANIFEST_FILE).is_file():
+        raise FileNotFoundError(f"no checkpoint version {version} under {p}")
+    return d
+
+
+def shipped_root() -> Path:
+    """The checkpoint root shipped inside the package (``learners/ppo/data``: the trained PPO expert).
+
+    Found with :mod:`importlib.resources`, so it works from a checkout and from an installed wheel.
+    """
+    return package_path("learners.ppo", "data")
+
+
+def locate(variant: str, roots: Sequence[Path] = (), version: int | str | None = None,
+           shipped: bool = True) -> Path | None:
+    """The version directory of ``variant`` in the first root that has it, then the shipped root.
+
+    This is the one search path every command uses (``plan``, ``launch``, ``collect``,
+    ``eval-expert``, ``serve-checkpoints``): an explicit root wins; a variant no root holds comes
+    from the package's shipped checkpoints when ``shipped``. None when no root has it.
+    """
+    search = [Path(r) for r in roots] + ([shipped_root()] if shipped else [])
+    for root in search:
+        if (root / variant).exists():
+            return resolve_dir(root / variant, version)
+    return None
 
 
 def read_manifest(path_or_dir: Path) -> CheckpointManifest:
@@ -298,7 +403,9 @@ def _parse_key(key: str) -> tuple[str, str] | None:
 
 
 class CheckpointServer:
-    """A Zenoh queryable on ``loco/ckpt/**`` serving the checkpoints under ``root``.
+    """A Zenoh queryable on ``loco/ckpt/**`` serving the checkpoints under ``root``, and the shipped
+    ones (:func:`shipped_root`, the expert) for variants ``root`` does not hold: the search path of
+    :func:`locate`, so a remote reader finds the expert the same way as a local one.
 
     Every reply's weights are re-hashed against the manifest before they go out; a checkpoint that
     fails its sha is answered with ``reply_err`` instead.
@@ -313,14 +420,24 @@ class CheckpointServer:
 
     def _candidates(self) -> list[tuple[str, str, Path]]:
         out: list[tuple[str, str, Path]] = []
-        if not self.root.is_dir():
-            return out
-        for vdir in sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-            vs = versions(self.root, vdir.name)
+        seen: set[str] = set()
+        roots = [r for r in (self.root, shipped_root()) if r.is_dir()]
+        for root in roots:
+            vdirs = sorted(p for p in root.iterdir()
+                           if p.is_dir() and not p.name.startswith(".") and p.name not in seen)
+            seen.update(p.name for p in vdirs)
+            out += self._variant_candidates(root, vdirs)
+        return out
+
+    @staticmethod
+    def _variant_candidates(root: Path, vdirs: list[Path]) -> list[tuple[str, str, Path]]:
+        out: list[tuple[str, str, Path]] = []
+        for vdir in vdirs:
+            vs = versions(root, vdir.name)
             for v in vs:
                 out.append((vdir.name, str(v), vdir / str(v)))
             if vs:
-                with contextlib.suppress(FileNotFoundError):
+                with contextlib.suppress(FileNotFoundError, CheckpointError):
                     out.append((vdir.name, "latest", resolve_dir(vdir)))
         return out
 
@@ -428,13 +545,20 @@ __all__ = [
     "ServeConfig",
     "decode_envelope",
     "encode_envelope",
+    "encode_weights",
     "fetch_checkpoint",
     "load_checkpoint",
     "load_model",
+    "locate",
+    "old_layout_message",
     "read_manifest",
     "resolve_dir",
     "save_checkpoint",
     "serve_main",
     "sha256_file",
+    "shipped_root",
+    "update_metrics",
     "versions",
+    "write_tag",
+    "write_version",
 ]

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("pipeline.archive.export:main", "export a run to partitioned Parquet"),
     "train-expert": ("learners.ppo.train:main", "train the PPO expert (asymmetric actor-critic)"),
     "eval-expert": ("learners.ppo.evaluate:main", "evaluate the PPO expert over a command sweep"),
+    "convert-expert": ("learners.ppo.checkpoint:main", "rewrite an old-layout expert (latest/actor.pt) into the store"),
     "learn": ("learners.learn:main", "train dynamics variants, estimator, actuator net offline from MCAP"),
     "eval-dynamics": ("learners.eval_dynamics:main", "evaluate dynamics variants on held-out episodes"),
     "serve-checkpoints": ("learners.store:serve_main", "serve checkpoints over a Zenoh queryable"),

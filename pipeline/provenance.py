@@ -15,6 +15,20 @@ from typing import Any
 _HERE = Path(__file__).resolve().parent
 
 
+def package_path(package: str, *parts: str) -> Path:
+    """A data file or folder shipped inside ``package`` (``[tool.setuptools.package-data]``), as a path.
+
+    Found with :mod:`importlib.resources`, so it is the same from a checkout and from an installed
+    wheel. Packages installed as zip archives are not supported (a clear error, not a wrong path).
+    """
+    import importlib.resources
+
+    ref = importlib.resources.files(package).joinpath(*parts)
+    if not isinstance(ref, Path):
+        raise RuntimeError(f"package data {package}/{'/'.join(parts)} is not on the file system ({ref!r})")
+    return ref
+
+
 def sha256_bytes(data: bytes | bytearray | memoryview) -> str:
     """Lowercase hex sha256 of ``data``."""
     return hashlib.sha256(data).hexdigest()

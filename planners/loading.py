@@ -3,9 +3,10 @@
 Both sources give verified checkpoint directories (``learners.store``: the weights' sha256 must
 match the manifest; a mismatch raises :class:`learners.store.CheckpointError` and is never loaded).
 Components: the dynamics variant, ``actuator``, ``dreamer`` (π_θ, r_θ, V_θ), ``estimator`` and the
-PPO ``expert``. Missing heads fall back (PD actuator, tracking reward, zero value, scripted trot,
-privileged state) and the record says which; a missing dynamics model is an error unless random
-weights are allowed (benchmarks).
+PPO ``expert``, every one a store variant found the same way: the source, then the checkpoints
+shipped in the package (:func:`learners.store.locate`; today only the expert ships). Missing heads
+fall back (PD actuator, tracking reward, zero value, scripted trot, privileged state) and the
+record says which; a missing dynamics model is an error unless random weights are allowed (benchmarks).
 """
 
 from __future__ import annotations
@@ -18,7 +19,15 @@ from torch import nn
 
 from learners.registry import DYNAMICS_VARIANTS as DYNAMICS
 from learners.registry import EXPERT, build, default_config
-from learners.store import CheckpointError, fetch_checkpoint, load_checkpoint, resolve_dir, versions
+from learners.store import (
+    CheckpointError,
+    fetch_checkpoint,
+    load_checkpoint,
+    locate,
+    resolve_dir,
+    shipped_root,
+    versions,
+)
 from pipeline.errors import UserError
 
 
@@ -43,8 +52,6 @@ class LocalSource:
         base = Path(self.root) / name
         if not base.exists():
             return None
-        if version == "latest" and (base / "latest").is_dir():
-            return base / "latest"
         try:
             return resolve_dir(base, None if version == "latest" else version)
         except FileNotFoundError:
@@ -113,13 +120,25 @@ def random_heads() -> dict[str, nn.Module]:
     return {"actuator": ActuatorNet().eval(), "dreamer": DreamerHeads().eval()}
 
 
+def resolve(source: Source, name: str, version: str = "latest") -> Path | None:
+    """``name`` from ``source``, else from the package's shipped checkpoints; None when neither has it."""
+    path = source.resolve(name, version)
+    if path is None:
+        try:
+            path = locate(name, (), None if version == "latest" else version)
+        except FileNotFoundError:
+            return None
+    return path
+
+
 def _origin(path: Path, manifest: Any) -> str:
-    return f"{manifest.variant}/{manifest.version} sha256:{manifest.sha256[:12]}"
+    shipped = " (shipped)" if shipped_root() in Path(path).resolve().parents else ""
+    return f"{manifest.variant}/{manifest.version} sha256:{manifest.sha256[:12]}{shipped}"
 
 
 def load_store_module(source: Source, name: str, version: str = "latest") -> tuple[nn.Module, str] | None:
     """Resolve, verify (sha256) and build one ``learners.store`` checkpoint, or None if absent."""
-    path = source.resolve(name, version)
+    path = resolve(source, name, version)
     if path is None:
         return None
     ckpt = load_checkpoint(path)
@@ -128,7 +147,7 @@ def load_store_module(source: Source, name: str, version: str = "latest") -> tup
 
 def load_expert(source: Source) -> tuple[Any, str] | None:
     """The PPO expert (``learners.ppo.policy.load_actor`` verifies its sha256), or None if absent."""
-    path = source.resolve(EXPERT)
+    path = resolve(source, EXPERT)
     if path is None:
         return None
     from learners.ppo.policy import load_actor

@@ -320,7 +320,7 @@ class CheckpointManifest:
     """``checkpoints/<variant>/<version>/manifest.json``: what a checkpoint is and how it was made.
 
     Attributes:
-        variant: model variant, e.g. ``"ppo_expert"``, ``"lnn_full"`` (matches :data:`schemas.ID_PATTERN`).
+        variant: model variant, e.g. ``"expert"``, ``"lnn_fd"`` (matches :data:`schemas.ID_PATTERN`).
         version: checkpoint version within the variant, int >= 0 (``loco/ckpt/<variant>/<version>``).
         created_unix_ns: creation time, ns since the Unix epoch.
         git_rev: git revision of the training code.

@@ -1,9 +1,13 @@
-"""Checkpoint I/O of the PPO expert: ``<dir>/actor.pt`` (plain tensors) + ``<dir>/manifest.json``.
+"""The PPO expert in the checkpoint store: the actor spec <-> the store's ``model_cfg`` dict.
 
-The weights file is a dict of tensors, str, int, float, bool and lists only, so it loads with
-``torch.load(weights_only=True)``. The manifest is a :class:`schemas.manifest.CheckpointManifest`
-carrying the training config, samples, wall time, git revision, eval metrics and the sha256 of
-the weights file; loading verifies the hash and refuses a mismatch.
+The expert is a :mod:`learners.store` variant like every other (``<root>/expert/<version>/weights.pt``
+loaded with ``torch.load(weights_only=True)``, ``manifest.json`` with the weights' sha256, ``latest``
+and ``best`` text files). This module only maps :class:`ActorSpec` to and from the store's config
+dict, writes training snapshots, finds the expert along the store's one search path
+(:func:`learners.store.locate`: explicit root first, then the expert shipped as package data in
+``learners/ppo/data/expert/``), and converts the old layout (``<dir>/latest/{actor.pt,manifest.json}``)::
+
+    loco convert-expert OLD_DIR --out checkpoints      # or: python -m learners.ppo.checkpoint OLD_DIR
 """
 
 from __future__ import annotations
@@ -11,23 +15,30 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
-import tempfile
-import time
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+import tyro
+from torch import nn
 
+from learners import store
+from learners.registry import EXPERT
+from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
-from pipeline.provenance import git_rev, sha256_file, to_jsonable
+from pipeline.provenance import git_rev, sha256_bytes, sha256_file, to_jsonable
 from pipeline.sim.config import ObsConfig
 from schemas.manifest import CheckpointManifest
 
-WEIGHTS_FILE = "actor.pt"
-MANIFEST_FILE = "manifest.json"
-VARIANT = "ppo_expert"
-FORMAT = "loco.ppo_expert.v1"
+VARIANT = EXPERT
+"""Store name of the expert (``<root>/expert/<version>/``)."""
+OLD_FORMAT = "loco.ppo_expert.v1"
+"""``format`` field of the old ``actor.pt`` payload (readable only by :func:`convert`)."""
+BEST = "best"
+"""Tag file of the best quick-eval snapshot written by ``loco train-expert``."""
 
 
 def obs_config_from_dict(data: dict[str, Any]) -> ObsConfig:
@@ -50,9 +61,46 @@ class ActorSpec:
     obs: ObsConfig
 
 
-def save_checkpoint(
-    directory: Path,
-    actor_state: dict[str, torch.Tensor],
+def spec_to_config(spec: ActorSpec) -> dict[str, Any]:
+    """The store's ``model_cfg`` of an actor: plain JSON types only (loads with ``weights_only``)."""
+    return {
+        "obs_dim": int(spec.obs_dim),
+        "hidden": [int(h) for h in spec.hidden],
+        "residual": bool(spec.residual),
+        "init_std": float(spec.init_std),
+        "obs": to_jsonable(spec.obs),
+    }
+
+
+def spec_from_config(cfg: dict[str, Any]) -> ActorSpec:
+    """Inverse of :func:`spec_to_config`.
+
+    Raises:
+        UserError: a missing or unknown field.
+    """
+    try:
+        return ActorSpec(
+            obs_dim=int(cfg["obs_dim"]),
+            hidden=tuple(int(h) for h in cfg["hidden"]),
+            residual=bool(cfg["residual"]),
+            init_std=float(cfg["init_std"]),
+            obs=obs_config_from_dict(dict(cfg["obs"])),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise UserError(f"expert checkpoint config is not an actor spec ({type(err).__name__}: {err})") from None
+
+
+def build_actor(model_cfg: dict[str, Any] | ActorSpec) -> nn.Module:
+    """An untrained actor from its spec or ``model_cfg`` dict (``learners.registry.build("expert", ...)``)."""
+    from learners.ppo.networks import Actor
+
+    spec = model_cfg if isinstance(model_cfg, ActorSpec) else spec_from_config(model_cfg)
+    return Actor(spec.obs_dim, spec.hidden, spec.residual, spec.init_std)
+
+
+def save_expert(
+    root: Path,
+    actor: nn.Module,
     spec: ActorSpec,
     *,
     version: int,
@@ -60,104 +108,171 @@ def save_checkpoint(
     samples: int,
     wall_time_s: float,
     metrics: dict[str, float],
-    data_hash: str = "online-ppo",
     revision: str | None = None,
-) -> CheckpointManifest:
-    """Write ``directory/actor.pt`` and ``directory/manifest.json`` atomically (temp dir + rename).
+    data_hash: str = "online-ppo",
+    tag: str = store.LATEST_FILE,
+    extra_files: dict[str, bytes] | None = None,
+) -> Path:
+    """Write the actor as ``<root>/expert/<version>/`` and point ``tag`` (``latest`` or ``best``) at it.
+
+    A version that already exists (a ``best`` snapshot and a ``latest`` save of the same iteration)
+    holds the same weights: its metrics are merged and the tag moved, nothing is rewritten.
 
     Args:
-        actor_state: the actor's ``state_dict()`` (tensors only).
-        spec: architecture and observation config, stored next to the weights.
-        version: checkpoint version (the training iteration).
-        config: the training config as a JSON object.
-        revision: git revision to record (default: the repository's revision now).
+        version: the training iteration.
+        config: the training config (JSON object), stored in the manifest beside ``model_cfg``.
+        revision: git revision to record (default: this checkout's, marked ``+dirty``).
+
+    Returns:
+        the version directory.
     """
-    directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": FORMAT,
-        "actor": {k: v.detach().cpu().clone() for k, v in actor_state.items()},
-        "obs_dim": int(spec.obs_dim),
-        "hidden": [int(h) for h in spec.hidden],
-        "residual": bool(spec.residual),
-        "init_std": float(spec.init_std),
-        "obs_config": to_jsonable(spec.obs),
-    }
-    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
-    tmp.chmod(0o755)  # mkdtemp makes it private; the checkpoint is an ordinary directory
-    try:
-        torch.save(payload, tmp / WEIGHTS_FILE)
-        manifest = CheckpointManifest(
-            variant=VARIANT,
-            version=int(version),
-            created_unix_ns=time.time_ns(),
-            git_rev=git_rev(mark_dirty=True) if revision is None else revision,
-            config=json.loads(json.dumps(to_jsonable(config))),
-            data_hash=data_hash,
-            samples=int(samples),
-            wall_time_s=float(wall_time_s),
-            metrics={k: float(v) for k, v in metrics.items()},
-            weights_file=WEIGHTS_FILE,
-            sha256=sha256_file(tmp / WEIGHTS_FILE),
+    root = Path(root)
+    existing = root / VARIANT / str(int(version))
+    if (existing / store.MANIFEST_FILE).is_file():
+        store.update_metrics(existing, metrics)
+        for name, data in (extra_files or {}).items():
+            store._atomic_write(existing / name, data)
+        path = existing
+    else:
+        path = store.save_checkpoint(
+            root, VARIANT, actor, spec_to_config(spec),
+            train_config=json.loads(json.dumps(to_jsonable(config))), data_hash=data_hash, samples=samples,
+            wall_time_s=wall_time_s, metrics=metrics, version=int(version), point_latest=False,
+            revision=git_rev(mark_dirty=True) if revision is None else revision, extra_files=extra_files,
         )
-        (tmp / MANIFEST_FILE).write_text(manifest.to_json())
-        old = directory.with_name(f".{directory.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        if directory.exists():
-            os.replace(directory, old)
-        os.replace(tmp, directory)
-        shutil.rmtree(old, ignore_errors=True)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return manifest
+    store.write_tag(root, VARIANT, tag, int(version))
+    return path
 
 
-def read_manifest(directory: Path) -> CheckpointManifest:
-    """The manifest of a checkpoint directory."""
-    path = Path(directory) / MANIFEST_FILE
-    if not path.is_file():
-        raise UserError(f"no checkpoint at {directory} ({MANIFEST_FILE} missing)")
-    return CheckpointManifest.from_json(path.read_text())
+def prune(root: Path, keep_tags: Sequence[str] = (store.LATEST_FILE, BEST)) -> list[int]:
+    """Delete the expert versions under ``root`` that no tag file points at; returns the removed versions."""
+    import shutil
+
+    vdir = Path(root) / VARIANT
+    kept = {(vdir / t).read_text().strip() for t in keep_tags if (vdir / t).is_file()}
+    removed = []
+    for v in store.versions(Path(root), VARIANT):
+        if str(v) not in kept:
+            shutil.rmtree(vdir / str(v), ignore_errors=True)
+            removed.append(v)
+    return removed
 
 
-def load_checkpoint(directory: Path) -> tuple[dict[str, Any], ActorSpec, CheckpointManifest]:
-    """Load and verify a checkpoint: (payload, actor spec, manifest).
+def load_expert_checkpoint(path: Path) -> tuple[store.Checkpoint, ActorSpec]:
+    """Load and verify (sha256) an expert checkpoint of the store: (checkpoint, actor spec).
 
     Raises:
-        UserError: missing files, a sha256 mismatch between manifest and weights, or a foreign format.
+        UserError: not an expert checkpoint, the old layout (with the converting command), or a
+        sha256 mismatch.
     """
-    directory = Path(directory)
-    manifest = read_manifest(directory)
+    ckpt = store.load_checkpoint(path)
+    if ckpt.config.get("variant") != VARIANT:
+        raise UserError(f"{ckpt.path} holds a {ckpt.config.get('variant')!r} checkpoint, not the expert")
+    return ckpt, spec_from_config(dict(ckpt.config.get("model_cfg") or {}))
+
+
+def find_expert(checkpoint: Path | None = None, roots: Sequence[Path] = ()) -> Path:
+    """The expert's version directory, found the same way by every command.
+
+    Args:
+        checkpoint: an explicit version dir, ``<root>/expert`` dir or store root holding ``expert/``.
+        roots: store roots searched before the shipped expert (e.g. ``runs/<id>/checkpoints``).
+
+    Raises:
+        UserError: ``checkpoint`` given but no expert there (or the old layout).
+    """
+    try:
+        if checkpoint is not None:
+            p = Path(checkpoint)
+            if not p.exists():
+                raise UserError(f"no expert checkpoint at {p}; train one with `loco train-expert`")
+            if (p / VARIANT).is_dir() and not (p / store.MANIFEST_FILE).is_file():
+                p = p / VARIANT
+            return store.resolve_dir(p)
+        found = store.locate(VARIANT, roots)
+    except FileNotFoundError as err:
+        raise UserError(f"{err}; train one with `loco train-expert`") from None
+    if found is None:
+        raise UserError(f"no expert checkpoint in {[str(r) for r in roots]} nor shipped at "
+                        f"{store.shipped_root() / VARIANT}; train one with `loco train-expert`")
+    return found
+
+
+# ----------------------------------------------------------------------------- old layout
+
+
+def _read_old(directory: Path) -> tuple[dict[str, Any], CheckpointManifest]:
+    manifest = CheckpointManifest.from_json((directory / "manifest.json").read_text())
     weights = directory / manifest.weights_file
     if not weights.is_file():
-        raise UserError(f"checkpoint {directory}: weights file {manifest.weights_file} missing")
-    actual = sha256_file(weights)
-    if actual != manifest.sha256:
-        raise UserError(
-            f"checkpoint {directory}: sha256 of {manifest.weights_file} is {actual[:12]}…, "
-            f"manifest says {manifest.sha256[:12]}…; refusing to load a modified or mismatched file"
-        )
+        raise UserError(f"{directory}: weights file {manifest.weights_file} missing")
+    if sha256_file(weights) != manifest.sha256:
+        raise UserError(f"{directory}: sha256 of {manifest.weights_file} does not match its manifest; not converted")
     payload = torch.load(weights, map_location="cpu", weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise UserError(f"checkpoint {directory}: not a {FORMAT} weights file")
-    spec = ActorSpec(
-        obs_dim=int(payload["obs_dim"]),
-        hidden=tuple(int(h) for h in payload["hidden"]),
-        residual=bool(payload["residual"]),
-        init_std=float(payload["init_std"]),
-        obs=obs_config_from_dict(dict(payload["obs_config"])),
-    )
-    return payload, spec, manifest
+    if not isinstance(payload, dict) or payload.get("format") != OLD_FORMAT:
+        raise UserError(f"{directory}: not a {OLD_FORMAT} weights file")
+    return payload, manifest
 
 
-def update_metrics(directory: Path, metrics: dict[str, float]) -> CheckpointManifest:
-    """Merge ``metrics`` into a checkpoint's manifest (the weights and their sha256 are unchanged)."""
-    manifest = read_manifest(directory)
-    merged = {**manifest.metrics, **{k: float(v) for k, v in metrics.items()}}
-    new = dataclasses.replace(manifest, metrics=merged)
-    path = Path(directory) / MANIFEST_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(new.to_json())
-    os.replace(tmp, path)
-    return new
+def convert(old: Path, root: Path) -> dict[str, int]:
+    """Rewrite an old-layout expert (``old`` = the dir with ``latest/`` [``best/``] or one ``actor.pt`` dir)
+    into the store under ``root``; keeps version, metrics, samples, wall time, git revision and the
+    training config (plus ``converted_from``: old format and sha256). Returns tag -> version.
+    """
+    old = Path(old)
+    dirs = {t: old / t for t in (store.LATEST_FILE, BEST) if (old / t / store.OLD_EXPERT_WEIGHTS).is_file()}
+    if not dirs and (old / store.OLD_EXPERT_WEIGHTS).is_file():
+        dirs = {store.LATEST_FILE: old}
+    if not dirs:
+        raise UserError(f"{old}: no old-layout expert checkpoint (latest/actor.pt or actor.pt) to convert")
+    read = {t: _read_old(d) for t, d in dirs.items()}
+    vdir = Path(root) / VARIANT
+    if vdir.resolve() == old.resolve() or (vdir / store.LATEST_FILE).is_dir():  # converting in place
+        for t in (store.LATEST_FILE, BEST):
+            if (vdir / t).is_dir():
+                os.replace(vdir / t, vdir / f".{t}.{OLD_FORMAT}")
+    extra = {n: (old / n).read_bytes() for n in ("metrics.csv", "curve.png") if (old / n).is_file()}
+    out: dict[str, int] = {}
+    for tag, (payload, m) in sorted(read.items(), key=lambda kv: kv[0] != BEST):  # best first, latest last
+        spec = ActorSpec(int(payload["obs_dim"]), tuple(int(h) for h in payload["hidden"]), bool(payload["residual"]),
+                         float(payload["init_std"]), obs_config_from_dict(dict(payload["obs_config"])))
+        model_cfg = spec_to_config(spec)
+        if (vdir / str(m.version) / store.MANIFEST_FILE).is_file():
+            store.write_tag(root, VARIANT, tag, m.version)
+            out[tag] = m.version
+            continue
+        weights = store.encode_weights(payload["actor"], VARIANT, model_cfg)
+        config = {"model_cfg": model_cfg, **m.config,
+                  "converted_from": {"format": OLD_FORMAT, "weights_file": m.weights_file, "sha256": m.sha256}}
+        manifest = dataclasses.replace(m, variant=VARIANT, config=config, weights_file=store.WEIGHTS_FILE,
+                                       sha256=sha256_bytes(weights))
+        store.write_version(root, manifest, weights, extra_files=extra if tag == store.LATEST_FILE else None,
+                            forced=True, point_latest=False)
+        store.write_tag(root, VARIANT, tag, m.version)
+        out[tag] = m.version
+    return out
+
+
+@dataclass(frozen=True)
+class ConvertConfig:
+    """``loco convert-expert``: rewrite an old-layout PPO expert (``latest/actor.pt``) into the checkpoint store."""
+
+    old: tyro.conf.Positional[Path]
+    """The old checkpoint: a directory with ``latest/`` (and ``best/``) or one with ``actor.pt``."""
+    out: Path = Path("checkpoints")
+    """Store root to write ``expert/<version>/`` under (may be the old directory's parent: in place)."""
+
+
+@entry_point("loco convert-expert")
+def main(argv: list[str]) -> int:
+    """Convert and print one JSON line ``{"root", "tags": {tag: version}}``."""
+    cfg = parse(ConvertConfig, argv, "loco convert-expert")
+    tags = convert(cfg.old, cfg.out)
+    for tag, v in tags.items():
+        store.load_checkpoint(cfg.out / VARIANT, version=tag)  # verify what was written
+        print(f"loco convert-expert: {cfg.old} -> {cfg.out / VARIANT / str(v)} ({tag})", file=sys.stderr)
+    print(json.dumps({"root": str(cfg.out), "tags": tags}))
+    return 0
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

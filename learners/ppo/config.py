@@ -7,11 +7,8 @@ from pathlib import Path
 
 from pipeline.sim.config import CommandConfig, EnvConfig, ObsConfig, RewardScales
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-"""The repository root (two levels above this package), independent of the working directory."""
-
-DEFAULT_OUT = REPO_ROOT / "checkpoints" / "expert"
-"""Default output directory of ``loco train-expert``."""
+DEFAULT_OUT = Path("checkpoints")
+"""Default checkpoint-store root of ``loco train-expert`` (it writes ``<root>/expert/<iteration>/``)."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +53,7 @@ def expert_rewards() -> RewardScales:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """``loco train-expert``: train the PPO expert on flat ground and write ``<out>/latest``."""
+    """``loco train-expert``: train the PPO expert on flat ground into the store (``<out>/expert/<iteration>/``)."""
 
     total_steps: int = 20_000_000
     """Environment transitions to train for (all envs together)."""
@@ -65,11 +62,12 @@ class TrainConfig:
     steps_per_env: int = 24
     """Rollout length per env and iteration (frames per batch = envs * steps_per_env)."""
     out: Path = DEFAULT_OUT
-    """Output directory: ``latest/`` and ``best/`` checkpoints, ``metrics.csv``, ``curve.png``."""
+    """Checkpoint-store root: ``expert/<iteration>/`` versions, ``expert/{latest,best}`` tags,
+    ``expert/{metrics.csv,curve.png,train_state.pt}``; versions no tag points at are pruned."""
     seed: int = 0
     """Seed of the env, the policy's sampling and the network initialisation."""
     resume: bool = False
-    """Continue from ``<out>/latest`` and ``<out>/train_state.pt``."""
+    """Continue from ``<out>/expert/latest`` and ``<out>/expert/train_state.pt``."""
     residual: bool = True
     """Learn a residual over the scripted trot (action = trot(command, phase) + MLP); else plain PPO."""
     init_std: float = 0.3
@@ -86,9 +84,9 @@ class TrainConfig:
     episode_s: float = 20.0
     """Training episode length (s)."""
     save_every: int = 20
-    """Write ``latest/`` (and metrics, curve) every this many iterations."""
+    """Write a ``latest`` version (and metrics, curve) every this many iterations."""
     eval_every: int = 40
-    """Run a quick command-sweep evaluation every this many iterations; the best goes to ``best/``."""
+    """Run a quick command-sweep evaluation every this many iterations; the best is tagged ``best``."""
     max_minutes: float = 0.0
     """Stop after this much wall time (minutes) and save; 0 means no limit."""
     threads: int = 1

@@ -139,7 +139,8 @@ class EvalConfig:
     episodes: int = 100
     """Number of episodes (one command each, Latin-hypercube over vx, vy, wz)."""
     checkpoint: Path | None = None
-    """Expert checkpoint directory (default: the shipped ``checkpoints/expert/latest``)."""
+    """Expert checkpoint: a store root, its ``expert/`` dir or a version dir (default: the shipped expert,
+    package data ``learners/ppo/data/expert``)."""
     policy: Literal["expert", "scripted"] = "expert"
     """``expert``: the PPO checkpoint; ``scripted``: the scripted trot as a baseline."""
     seconds: float = 10.0
@@ -179,12 +180,11 @@ def main(argv: list[str]) -> int:
 
         obs_cfg, policy = expert_obs_config(), scripted_action
     else:
-        from learners.ppo.policy import DEFAULT_EXPERT, load_actor
+        from learners.ppo.policy import load_actor
 
-        path = cfg.checkpoint or DEFAULT_EXPERT
-        expert = load_actor(path)
+        expert = load_actor(cfg.checkpoint)
         obs_cfg, policy = expert.obs_config, expert
-        record["checkpoint"] = str(path)
+        record["checkpoint"] = str(expert.path)
         record["residual"] = expert.residual
         record["samples"] = expert.manifest.samples
     start = time.perf_counter()
@@ -197,7 +197,7 @@ def main(argv: list[str]) -> int:
     record["eval_wall_s"] = round(time.perf_counter() - start, 2)
     print(json.dumps(record), flush=True)
     if cfg.record and cfg.policy == "expert":
-        from learners.ppo.checkpoint import update_metrics
+        from learners.store import update_metrics
 
         update_metrics(Path(record["checkpoint"]), {f"eval_{k}": v for k, v in metrics.items()})  # type: ignore[arg-type]
     return 0

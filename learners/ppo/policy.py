@@ -1,6 +1,8 @@
-"""Numpy-facing loader of the trained expert, used by collectors and the planner.
+"""Numpy-facing loader of the trained expert, used by collectors, ``eval-expert`` and the planner.
 
-``load_actor(path)`` verifies the checkpoint's sha256 and returns an :class:`ExpertPolicy`:
+``load_actor(path=None, roots=())`` finds the expert along the store's one search path
+(:func:`learners.ppo.checkpoint.find_expert`: ``path``, then ``roots``, then the expert shipped as
+package data), verifies its sha256 and returns an :class:`ExpertPolicy`:
 ``policy(obs)`` maps observations (N, obs_dim) to deterministic mean actions (N, 12), applying the
 observation normalisation and (for residual experts) the scripted-trot base. ``policy.obs_config``
 is the observation config the env must be built with.
@@ -8,20 +10,21 @@ is the observation config the env must be built with.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from learners.ppo.checkpoint import ActorSpec, load_checkpoint
-from learners.ppo.config import DEFAULT_OUT
+from learners.ppo.checkpoint import VARIANT, ActorSpec, find_expert, load_expert_checkpoint
 from learners.ppo.networks import Actor
+from learners.store import shipped_root
 from pipeline.errors import UserError
 from pipeline.sim.config import ObsConfig
 from schemas.manifest import CheckpointManifest
 
-DEFAULT_EXPERT = DEFAULT_OUT / "latest"
-"""The shipped expert, ``<repo>/checkpoints/expert/latest`` (resolved from this file, not the CWD)."""
+DEFAULT_EXPERT = shipped_root() / VARIANT
+"""The shipped expert's store directory (package data ``learners/ppo/data/expert``, via importlib.resources)."""
 
 
 def build_actor(spec: ActorSpec) -> Actor:
@@ -36,12 +39,15 @@ class ExpertPolicy:
         actor: the torch actor (eval mode).
         spec: architecture, residual switch and observation config.
         manifest: the checkpoint manifest.
+        path: the checkpoint's version directory.
     """
 
-    def __init__(self, actor: Actor, spec: ActorSpec, manifest: CheckpointManifest) -> None:
+    def __init__(self, actor: Actor, spec: ActorSpec, manifest: CheckpointManifest, path: Path | None = None) -> None:
         self.actor = actor.eval()
         self.spec = spec
         self.manifest = manifest
+        self.path = path
+        """The checkpoint's version directory (None when built in memory)."""
 
     @property
     def obs_config(self) -> ObsConfig:
@@ -75,21 +81,22 @@ class ExpertPolicy:
         return action.numpy().astype(np.float64)
 
 
-def load_actor(path: str | Path = DEFAULT_EXPERT) -> ExpertPolicy:
-    """Load the expert in checkpoint directory ``path`` (with ``manifest.json`` and ``actor.pt``).
+def load_actor(path: str | Path | None = None, roots: Sequence[Path] = ()) -> ExpertPolicy:
+    """Find (``path``, then ``roots``, then the shipped expert), verify and load the expert.
+
+    Args:
+        path: a version dir, an ``<root>/expert`` dir or a store root holding ``expert/``.
+        roots: store roots searched before the shipped expert when ``path`` is None.
 
     Raises:
-        UserError: no checkpoint there, or the weights' sha256 does not match the manifest.
+        UserError: no checkpoint there, the old layout (with the converting command), or the
+        weights' sha256 does not match the manifest.
     """
-    path = Path(path)
-    if path.is_file():
-        path = path.parent
-    if not path.exists():
-        raise UserError(f"no expert checkpoint at {path}; train one with `loco train-expert`")
-    payload, spec, manifest = load_checkpoint(path)
+    directory = find_expert(None if path is None else Path(path), roots)
+    ckpt, spec = load_expert_checkpoint(directory)
     actor = build_actor(spec)
     try:
-        actor.load_state_dict(payload["actor"])
+        actor.load_state_dict(ckpt.state_dict)
     except RuntimeError as err:
-        raise UserError(f"checkpoint {path}: weights do not fit the recorded architecture ({err})") from err
-    return ExpertPolicy(actor, spec, manifest)
+        raise UserError(f"checkpoint {directory}: weights do not fit the recorded architecture ({err})") from err
+    return ExpertPolicy(actor, spec, ckpt.manifest, ckpt.path)

@@ -20,7 +20,7 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from learners.ppo.checkpoint import ActorSpec, load_checkpoint, save_checkpoint
+from learners.ppo.checkpoint import BEST, VARIANT, ActorSpec, load_expert_checkpoint, prune, save_expert
 from learners.ppo.config import TrainConfig
 from learners.ppo.evaluate import command_sweep, run_sweep
 from learners.ppo.networks import Actor, Critic
@@ -126,7 +126,9 @@ class Trainer:
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
-        self.out = Path(cfg.out)
+        self.root = Path(cfg.out)
+        self.out = self.root / VARIANT
+        """The expert's store directory: versions, tags, ``metrics.csv``, ``curve.png``, ``train_state.pt``."""
         self.obs_dim = cfg.obs.dim
         self.spec = ActorSpec(self.obs_dim, tuple(cfg.actor_hidden), cfg.residual, cfg.init_std, cfg.obs)
         self.actor = Actor(self.obs_dim, cfg.actor_hidden, cfg.residual, cfg.init_std)
@@ -150,14 +152,17 @@ class Trainer:
 
     # ------------------------------------------------------------------ persistence
     def _resume(self) -> None:
-        latest, state_path = self.out / "latest", self.out / TRAIN_STATE
+        state_path = self.out / TRAIN_STATE
         if not state_path.is_file():
             raise UserError(f"--resume: no {state_path}")
-        payload, spec, _ = load_checkpoint(latest)
+        ckpt, spec = load_expert_checkpoint(self.out)
         if spec != self.spec:
             raise UserError(f"--resume: checkpoint architecture {spec} differs from the config {self.spec}")
         state = torch.load(state_path, map_location="cpu", weights_only=True)
-        self.actor.load_state_dict(payload["actor"])
+        if int(state["iteration"]) != ckpt.manifest.version:
+            raise UserError(f"--resume: {state_path} is at iteration {state['iteration']}, "
+                            f"{ckpt.path} at {ckpt.manifest.version}")
+        self.actor.load_state_dict(ckpt.state_dict)
         self.critic.load_state_dict(state["critic"])
         self.agent.optim.load_state_dict(state["optim"])
         self.agent._set_lr(float(state["lr"]))
@@ -171,21 +176,21 @@ class Trainer:
     def config_json(self) -> dict[str, Any]:
         return to_jsonable(self.cfg)
 
-    def save(self, directory: Path, metrics: dict[str, float]) -> None:
-        """Write an actor checkpoint (weights + manifest) to ``directory``."""
-        save_checkpoint(
-            directory, self.actor.state_dict(), self.spec, version=self.iteration, config=self.config_json(),
-            samples=self.samples, wall_time_s=self.wall, metrics=metrics, revision=self.revision,
+    def save(self, tag: str, metrics: dict[str, float]) -> Path:
+        """Write the actor as store version ``<iteration>`` and point ``tag`` (``latest``/``best``) at it."""
+        return save_expert(
+            self.root, self.actor, self.spec, version=self.iteration, config=self.config_json(),
+            samples=self.samples, wall_time_s=self.wall, metrics=metrics, revision=self.revision, tag=tag,
         )
 
     def save_all(self) -> None:
-        """``latest/``, ``train_state.pt``, ``metrics.csv`` and ``curve.png``."""
+        """A ``latest`` version, ``train_state.pt``, ``metrics.csv`` and ``curve.png``; untagged versions pruned."""
         self.out.mkdir(parents=True, exist_ok=True)
         last = self.rows[-1] if self.rows else {}
         metrics = {k: float(v) for k, v in last.items() if k in ("return", "episode_s", "lin_err", "yaw_err")
                    and v not in ("", None) and math.isfinite(float(v))}
         metrics.update({f"quick_{k}": v for k, v in self.last_eval.items()})
-        self.save(self.out / "latest", metrics)
+        self.save("latest", metrics)
         state = {
             "critic": self.critic.state_dict(), "optim": self.agent.optim.state_dict(), "lr": self.agent.lr,
             "iteration": self.iteration, "samples": self.samples, "wall_s": self.wall,
@@ -200,6 +205,7 @@ class Trainer:
             writer.writerows(self.rows)
         if self.rows:
             plot_curve(self.rows, self.out / "curve.png")
+        prune(self.root)
 
     # ------------------------------------------------------------------ evaluation
     @torch.no_grad()
@@ -242,7 +248,7 @@ class Trainer:
         return row
 
     def run(self) -> Path:
-        """Train until ``total_steps`` (or ``max_minutes``); returns the ``latest`` checkpoint path."""
+        """Train until ``total_steps`` (or ``max_minutes``); returns the ``latest`` version directory."""
         cfg = self.cfg
         bar = tqdm(total=cfg.total_steps, initial=min(self.samples, cfg.total_steps), unit="step",
                    disable=not cfg.progress, dynamic_ncols=True, smoothing=0.05)
@@ -263,7 +269,7 @@ class Trainer:
                     score = eval_score(self.last_eval)
                     if score < self.best_score:
                         self.best_score = score
-                        self.save(self.out / "best", {f"quick_{k}": v for k, v in self.last_eval.items()})
+                        self.save(BEST, {f"quick_{k}": v for k, v in self.last_eval.items()})
                     tick = time.perf_counter()
                 self.rows.append({k: row.get(k, "") for k in CSV_FIELDS})
                 if math.isfinite(row["return"]):
@@ -285,7 +291,8 @@ class Trainer:
             self.collector.shutdown()
             if self.iteration > 0:
                 self.save_all()
-        return self.out / "latest"
+        latest = self.out / "latest"
+        return self.out / latest.read_text().strip() if latest.is_file() else self.out
 
 
 @entry_point("loco train-expert")

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from learners.ppo.checkpoint import ActorSpec, save_checkpoint
+from learners.ppo.checkpoint import OLD_FORMAT, ActorSpec, convert, find_expert, save_expert
 from learners.ppo.config import TrainConfig, expert_obs_config
 from learners.ppo.evaluate import command_sweep, run_episodes, run_sweep, summarise
 from learners.ppo.networks import Actor, RunningNorm, scripted_action
 from learners.ppo.policy import DEFAULT_EXPERT, load_actor
 from learners.ppo.train import Trainer
+from learners.store import CheckpointError, load_checkpoint, shipped_root
 from pipeline.errors import UserError
-from pipeline.provenance import sha256_file
+from pipeline.provenance import sha256_file, to_jsonable
 from pipeline.sim.config import ObsConfig
 from pipeline.sim.policies import ScriptedTrot
 
@@ -24,7 +25,7 @@ TINY = dict(envs=3, steps_per_env=8, actor_hidden=(32, 16), critic_hidden=(32, 1
 
 
 def tiny_config(tmp_path: Path, **kw: object) -> TrainConfig:
-    return TrainConfig(out=tmp_path / "expert", **{**TINY, **kw})  # type: ignore[arg-type]
+    return TrainConfig(out=tmp_path / "ckpts", **{**TINY, **kw})  # type: ignore[arg-type]
 
 
 def test_running_norm_matches_pooled_statistics() -> None:
@@ -78,63 +79,128 @@ def test_one_ppo_iteration_end_to_end(tmp_path: Path) -> None:
 def test_train_writes_checkpoint_and_resumes(tmp_path: Path) -> None:
     cfg = tiny_config(tmp_path, total_steps=48, save_every=1, eval_every=1000)
     trainer = Trainer(cfg)
-    trainer.run()
-    out = tmp_path / "expert"
-    assert {"latest", "metrics.csv", "curve.png", "train_state.pt"} <= {p.name for p in out.iterdir()}
+    assert trainer.run() == tmp_path / "ckpts" / "expert" / "2"
+    out = tmp_path / "ckpts" / "expert"
+    assert {"latest", "metrics.csv", "curve.png", "train_state.pt", "2"} <= {p.name for p in out.iterdir()}
+    assert not (out / "1").exists()  # untagged versions are pruned
     assert trainer.iteration == 2
     resumed = Trainer(dataclasses.replace(cfg, total_steps=96, resume=True))
     assert resumed.iteration == 2 and resumed.samples == 48
     torch.testing.assert_close(resumed.actor.state_dict(), trainer.actor.state_dict(), rtol=0, atol=0)
     resumed.run()
     assert resumed.iteration == 4
-    assert load_actor(out / "latest").manifest.samples == 96
+    assert load_actor(out).manifest.samples == 96 and load_actor(out).manifest.version == 4
+    assert load_actor(tmp_path / "ckpts").path == out / "4"  # a store root finds its expert/
     assert len((out / "metrics.csv").read_text().splitlines()) == 1 + 4
 
 
-def _saved(tmp_path: Path) -> tuple[Actor, Path]:
+def _spec() -> ActorSpec:
     obs_cfg = ObsConfig(base_ang_vel=True, gait_phase=True)
-    spec = ActorSpec(obs_cfg.dim, (32, 16), True, 0.3, obs_cfg)
+    return ActorSpec(obs_cfg.dim, (32, 16), True, 0.3, obs_cfg)
+
+
+def _actor(spec: ActorSpec) -> Actor:
     actor = Actor(spec.obs_dim, spec.hidden, spec.residual, spec.init_std)
     for p in actor.parameters():
         p.data.normal_()
     actor.obs_norm.update(torch.randn(64, spec.obs_dim) * 3 + 1)
-    path = tmp_path / "ckpt"
-    save_checkpoint(path, actor.state_dict(), spec, version=7, config={"a": [1, 2]}, samples=123,
-                    wall_time_s=4.5, metrics={"lin_vel_rmse": 0.1})
+    return actor
+
+
+def _saved(tmp_path: Path) -> tuple[Actor, Path]:
+    spec = _spec()
+    actor = _actor(spec)
+    path = save_expert(tmp_path / "ckpt", actor, spec, version=7, config={"a": [1, 2]}, samples=123,
+                       wall_time_s=4.5, metrics={"lin_vel_rmse": 0.1})
     return actor, path
 
 
 def test_checkpoint_round_trip_is_exact(tmp_path: Path) -> None:
     actor, path = _saved(tmp_path)
-    raw = torch.load(path / "actor.pt", weights_only=True)  # plain tensors and builtins only
-    assert raw["format"] == "loco.ppo_expert.v1"
+    assert path == tmp_path / "ckpt" / "expert" / "7"
+    assert (tmp_path / "ckpt" / "expert" / "latest").read_text().strip() == "7"  # the store's text file
+    raw = torch.load(path / "weights.pt", weights_only=True)  # the store's format: plain tensors and builtins
+    assert set(raw) == {"state_dict", "config"} and raw["config"]["variant"] == "expert"
     expert = load_actor(path)
     torch.testing.assert_close(expert.actor.state_dict(), actor.state_dict(), rtol=0, atol=0)
     assert expert.obs_config == ObsConfig(base_ang_vel=True, gait_phase=True)
-    assert expert.manifest.version == 7 and expert.manifest.samples == 123
-    assert expert.manifest.sha256 == sha256_file(path / "actor.pt")
+    assert expert.manifest.version == 7 and expert.manifest.samples == 123 and expert.manifest.variant == "expert"
+    assert expert.manifest.sha256 == sha256_file(path / "weights.pt")
     obs = np.random.default_rng(0).normal(size=(4, expert.obs_dim))
     with torch.no_grad():
         want = actor.mean_action(torch.as_tensor(obs, dtype=torch.float32)).numpy()
     np.testing.assert_array_equal(expert(obs), want.astype(np.float64))
     assert expert(obs).shape == (4, 12)
+    # a store variant like every other: the generic loader rebuilds the same actor
+    generic = load_checkpoint(tmp_path / "ckpt" / "expert").build()
+    torch.testing.assert_close(generic.state_dict(), actor.state_dict(), rtol=0, atol=0)
 
 
 def test_checkpoint_with_modified_weights_is_refused(tmp_path: Path) -> None:
     _, path = _saved(tmp_path)
-    data = bytearray((path / "actor.pt").read_bytes())
+    data = bytearray((path / "weights.pt").read_bytes())
     data[-100] ^= 0xFF
-    (path / "actor.pt").write_bytes(bytes(data))
+    (path / "weights.pt").write_bytes(bytes(data))
     with pytest.raises(UserError, match="sha256"):
         load_actor(path)
     with pytest.raises(UserError, match="no expert checkpoint"):
         load_actor(tmp_path / "missing")
 
 
-def test_default_expert_path_does_not_depend_on_cwd() -> None:
-    assert DEFAULT_EXPERT.is_absolute()
-    repo = Path(__file__).resolve().parents[2]
-    assert repo / "checkpoints" / "expert" / "latest" == DEFAULT_EXPERT
+def _old_layout(directory: Path, actor: Actor, spec: ActorSpec, version: int) -> None:
+    """The pre-store layout, written as the old ``save_checkpoint`` wrote it (``latest/actor.pt``)."""
+    from schemas.manifest import CheckpointManifest
+
+    d = directory / "latest"
+    d.mkdir(parents=True)
+    torch.save({"format": OLD_FORMAT, "actor": actor.state_dict(), "obs_dim": spec.obs_dim, "hidden": list(spec.hidden),
+                "residual": spec.residual, "init_std": spec.init_std, "obs_config": to_jsonable(spec.obs)},
+               d / "actor.pt")
+    m = CheckpointManifest(variant="ppo_expert", version=version, created_unix_ns=5, git_rev="abc123",
+                           config={"envs": 96}, data_hash="online-ppo", samples=4096, wall_time_s=12.5,
+                           metrics={"eval_lin_vel_rmse": 0.076}, weights_file="actor.pt",
+                           sha256=sha256_file(d / "actor.pt"))
+    (d / "manifest.json").write_text(m.to_json())
+    (directory / "metrics.csv").write_text("iteration\n1\n")
+
+
+def test_old_layout_is_refused_with_the_command_and_converts_in_place(tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    spec = _spec()
+    actor = _actor(spec)
+    old = tmp_path / "checkpoints" / "expert"
+    _old_layout(old, actor, spec, version=1800)
+    with pytest.raises(CheckpointError, match=f"loco convert-expert {old} --out {old.parent}"):
+        load_actor(old)
+    with pytest.raises(CheckpointError, match="convert-expert"):
+        find_expert(None, roots=[old.parent])  # the search path refuses it too, never skips it
+    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "convert-expert", str(old), "--out", str(old.parent)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.splitlines()[-1])["tags"] == {"latest": 1800}
+    expert = load_actor(old)
+    torch.testing.assert_close(expert.actor.state_dict(), actor.state_dict(), rtol=0, atol=0)
+    m = expert.manifest
+    assert (m.variant, m.version, m.samples, m.wall_time_s, m.git_rev) == ("expert", 1800, 4096, 12.5, "abc123")
+    assert m.metrics == {"eval_lin_vel_rmse": 0.076} and m.config["envs"] == 96
+    assert m.config["converted_from"]["format"] == OLD_FORMAT
+    assert (old / "1800" / "metrics.csv").is_file()
+    with pytest.raises(UserError, match="no old-layout"):
+        convert(tmp_path / "nothing-here", tmp_path / "x")
+
+
+def test_shipped_expert_is_package_data_found_from_any_directory(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert shipped_root() / "expert" == DEFAULT_EXPERT and DEFAULT_EXPERT.is_absolute()
+    assert find_expert() == DEFAULT_EXPERT / (DEFAULT_EXPERT / "latest").read_text().strip()
+    assert find_expert(None, roots=[tmp_path / "no-such-root"]) == find_expert()
+    # a root holding its own expert wins over the shipped one
+    spec = _spec()
+    save_expert(tmp_path / "mine", _actor(spec), spec, version=3, config={}, samples=1, wall_time_s=0.0, metrics={})
+    assert find_expert(None, roots=[tmp_path / "mine"]) == tmp_path / "mine" / "expert" / "3"
 
 
 def test_command_sweep_is_stratified() -> None:
@@ -163,12 +229,26 @@ def test_scripted_sweep_runs_and_stands(tmp_path: Path) -> None:
 
 
 def test_shipped_expert_walks_at_half_a_metre_per_second() -> None:
-    if not (DEFAULT_EXPERT / "manifest.json").is_file():
-        pytest.skip(f"no shipped expert at {DEFAULT_EXPERT} (train one with `loco train-expert`)")
-    expert = load_actor(DEFAULT_EXPERT)
+    expert = load_actor()
+    assert expert.manifest.metrics["eval_lin_vel_rmse"] == pytest.approx(0.076, abs=5e-4)  # README's figure
     commands = np.tile([0.5, 0.0, 0.0], (4, 1))
     per = run_episodes(expert, expert.obs_config, commands, seconds=5.0, settle_s=1.0, seed=5)
     m = summarise(per)
     assert m["fall_rate"] == 0.0, m
     assert np.all(np.abs(per["mean_vel"][:, 0] - 0.5) <= 0.2), per["mean_vel"]
     assert m["lin_vel_rmse"] <= 0.2, m
+
+
+def test_eval_expert_finds_the_shipped_expert_from_a_scratch_directory(tmp_path: Path) -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2]), "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "eval-expert", "--episodes", "1", "--seconds", "0.4",
+                          "--settle-s", "0.2", "--no-table"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    record = json.loads(out.stdout.strip().splitlines()[-1])
+    assert Path(record["checkpoint"]) == DEFAULT_EXPERT / "1800" and record["samples"] == 4147200

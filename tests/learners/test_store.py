@@ -84,6 +84,9 @@ def test_fetch_over_zenoh_and_tampering(tmp_path: Path) -> None:
         assert (got / "weights.pt").read_bytes() == (p / "weights.pt").read_bytes()
         assert load_checkpoint(got).manifest.sha256 == read_manifest(p).sha256
         assert fetch_checkpoint(client, "actuator", 0, timeout=5.0, cache_dir=tmp_path / "cache2").name == "0"
+        # a variant the root does not hold is served from the shipped root (the expert), as locate() finds it
+        expert = fetch_checkpoint(client, "expert", "latest", timeout=5.0, cache_dir=tmp_path / "cache2")
+        assert expert.name == "1800" and load_checkpoint(expert).manifest.variant == "expert"
         with pytest.raises(CheckpointError):
             fetch_checkpoint(client, "bnn", "latest", timeout=1.0, cache_dir=tmp_path / "cache3")
         # a tampered file on the server's disk is not served
@@ -107,3 +110,25 @@ def test_fetch_over_zenoh_and_tampering(tmp_path: Path) -> None:
     finally:
         client.close()
         server.close()
+
+
+def test_tags_and_the_search_path(tmp_path: Path) -> None:
+    from learners.store import locate, resolve_dir, shipped_root, write_tag
+
+    p0, _ = _save(tmp_path / "a")
+    p1, _ = _save(tmp_path / "a")
+    write_tag(tmp_path / "a", "actuator", "best", 0)
+    assert resolve_dir(tmp_path / "a" / "actuator", "best") == p0
+    assert resolve_dir(tmp_path / "a" / "actuator") == p1  # latest untouched
+    with pytest.raises(FileNotFoundError, match="tagged 'nope'"):
+        resolve_dir(tmp_path / "a" / "actuator", "nope")
+    with pytest.raises(CheckpointError, match="no checkpoint actuator/9"):
+        write_tag(tmp_path / "a", "actuator", "best", 9)
+    # the first root holding the variant wins; a variant no root holds comes from the shipped root
+    assert locate("actuator", [tmp_path / "missing", tmp_path / "a"]) == p1
+    assert locate("actuator", [tmp_path / "missing"]) is None
+    assert locate("expert", [tmp_path / "a"]).parent == shipped_root() / "expert"
+    assert locate("expert", [tmp_path / "a"], shipped=False) is None
+    # a manifest whose sha256 is not the weights' is never written
+    p = save_checkpoint(tmp_path / "b", "actuator", ActuatorNet(ActuatorConfig()), {}, point_latest=False)
+    assert not (tmp_path / "b" / "actuator" / "latest").exists() and p.name == "0"

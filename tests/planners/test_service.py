@@ -149,3 +149,21 @@ def test_fetches_checkpoints_over_zenoh(checkpoint_server: str, tmp_path: Path) 
             ZenohSource(session, tmp_path / "cache", timeout=5.0).resolve("bnn")
     finally:
         session.close()
+
+
+def test_expert_is_found_the_same_way_as_every_store_variant(tmp_path: Path) -> None:
+    """A root without an expert gets the shipped one (as launch/collect/eval-expert do); its own wins."""
+    from learners.ppo.checkpoint import ActorSpec, build_actor, save_expert
+    from learners.store import shipped_root
+    from pipeline.sim.config import ObsConfig
+
+    comps = load_components("expert", LocalSource(tmp_path / "empty"), want_estimator=False)
+    assert comps.expert is not None and comps.origin["expert"].startswith("expert/1800 ")
+    assert comps.origin["expert"].endswith("(shipped)")
+    assert comps.expert.path.parent == shipped_root() / "expert"
+    obs = ObsConfig(base_ang_vel=True, gait_phase=True)
+    spec = ActorSpec(obs.dim, (8,), True, 0.3, obs)
+    save_expert(tmp_path / "own", build_actor(spec), spec, version=2, config={}, samples=1, wall_time_s=0.0,
+                metrics={})
+    own = load_components("expert", LocalSource(tmp_path / "own"), want_estimator=False)
+    assert own.origin["expert"].startswith("expert/2 ") and "(shipped)" not in own.origin["expert"]
