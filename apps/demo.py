@@ -169,19 +169,19 @@ def run_demo(cfg: DemoConfig) -> dict:
         steps.run("launch", launch)
     steps.run("info", ["info", str(run_dir), "--json"], check=False)
     for seed in scale.seeds:
-        steps.run(f"learn_seed{seed}", ["learn", "--all", "--archive", str(run_dir), "--checkpoints", str(ckpt),
+        steps.run(f"learn_seed{seed}", ["learn", str(run_dir), "--all", "--checkpoints", str(ckpt),
                                         "--seed", str(seed), "--steps", str(scale.learn_steps), "--no-progress",
                                         "--val-fraction", str(scale.val_fraction),
                                         "--test-fraction", str(scale.test_fraction),
                                         "--dreamer-steps", str(scale.dreamer_steps or scale.learn_steps)])
-    eval_args = ["eval-dynamics", "--archive", str(run_dir), "--checkpoints", str(ckpt), "--out",
+    eval_args = ["eval-dynamics", str(run_dir), "--checkpoints", str(ckpt), "--out",
                  str(run_dir / "eval"), "--seeds", *map(str, scale.seeds), "--horizons", *map(str, scale.horizons)]
     if scale.sample_efficiency:
         eval_args += ["--sample-efficiency", "--sizes", *map(str, scale.sizes), "--se-steps", str(scale.se_steps)]
     steps.run("eval_dynamics", eval_args)
     if cfg.plan:
         port = _free_port()
-        server = steps.start("serve_checkpoints", ["serve-checkpoints", "--root", str(ckpt), "--listen",
+        server = steps.start("serve_checkpoints", ["serve-checkpoints", "--checkpoints", str(ckpt), "--listen",
                                                    f"tcp/127.0.0.1:{port}"])
         try:
             time.sleep(2.0)

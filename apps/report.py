@@ -35,6 +35,10 @@ from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.provenance import git_rev
 
+FIGURES = ("dynamics_loss.png", "prediction_error.png", "controller_hz.png", "sample_efficiency.png",
+           "planner_tracking.png")
+"""Every figure the report can draw (written only when it has data)."""
+
 
 @dataclass(frozen=True)
 class ReportConfig:
@@ -113,11 +117,15 @@ def _fig_dynamics_loss(curves: dict[str, list[list[dict[str, float]]]], path: Pa
         ax.grid(True, which="both", alpha=0.3)
         if drawn:
             ax.legend()
+    if not drawn:  # no empty axes on disk: the report says the figure has no data instead
+        plt.close(fig)
+        path.unlink(missing_ok=True)
+        return False
     fig.suptitle("Dynamics training on the archive (validation episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-    return drawn
+    return True
 
 
 def _save(fig: Any, ax: Any, path: Path, title: str, grid: bool = False) -> bool:
@@ -225,6 +233,8 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
         record = detail.get("record", detail)
         plans[record.get("variant", path.stem)] = detail
     curves = _training_curves(run / "checkpoints")
+    for name in FIGURES:  # a figure with no data this time must not survive from an earlier report
+        (out / name).unlink(missing_ok=True)
     figures = {}
     for name, drawn in (
         ("dynamics_loss.png", _fig_dynamics_loss(curves, out / "dynamics_loss.png")),
@@ -287,13 +297,30 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
                     + [f"{rec[k]:.3f}" if isinstance(rec.get(k), (int, float)) else "n/a" for k in keys])
     if rows:
         md.append(_table(["variant", "preset", "weights", *keys], rows))
+    stand_ins = [(variant, text) for variant, detail in sorted(plans.items())
+                 for text in detail.get("record", detail).get("fallbacks", [])]
+    md += ["", "### Stand-ins for missing checkpoints", ""]
+    md += [f"- `{variant}`: {text}" for variant, text in stand_ins] or [
+        "- none: every component came from a checkpoint"]
+    comps = [[variant, *(str(detail.get("record", detail).get("components", {}).get(k, "n/a")) for k in
+                         ("dynamics", "actuator", "reward", "warm_policy", "state"))]
+             for variant, detail in sorted(plans.items())]
+    if comps:
+        md += ["", "Components used:", "", _table(["variant", "dynamics", "actuator", "reward", "warm start", "state"],
+                                                  comps)]
     md += ["", "## Figures", ""]
     for name, drawn in figures.items():
         md.append(f"![{name}]({name})" if drawn else f"- {name}: no data for this figure in this run")
     md.append("")
-    (out / "report.md").write_text("\n".join(md))
+    tmp = out / ".report.md.tmp"
+    tmp.write_text("\n".join(md))
+    tmp.replace(out / "report.md")
+    sections = {"data": bool(accounts), "dynamics": bool(kstep), "physics": bool(physics), "claims": bool(claims),
+                "training_curves": figures["dynamics_loss.png"], "planner": bool(plans)}
     return {"report": str(out / "report.md"), "figures": [n for n, d in figures.items() if d],
-            "missing": [n for n, d in figures.items() if not d]}
+            "missing": [n for n, d in figures.items() if not d], "sections": sections,
+            "missing_sections": [n for n, ok in sections.items() if not ok],
+            "fallbacks": [f"{v}: {t}" for v, t in stand_ins]}
 
 
 @entry_point("loco report")

@@ -10,7 +10,7 @@ One row is one control step of one robot, in the heading frame of its start stat
     torque [N, 12]  mean actuator torque over the step (the dynamics input u)
     com [N, 12]     CoM reduced state X of ``state`` (lnn_com's q = X[:6], qd = X[6:])
     world_state [N, 36]  world-frame [q, qd] at t;  origin [N, 3] (x, y, yaw) of the frame
-    reward [N, 1]   episode [N] int64 (trajectory id, contiguous in storage)   step [N] int64
+    episode [N] int64 (trajectory id, contiguous in storage)   step [N] int64
     row [N] int64 (index of the row in the full data set, for per-row side tables)
     collector [N] int64 (index into ``OfflineDataset.collectors``)
     next: observation, state, com, world_state, reward [N, 1], done / terminated / truncated [N, 1] bool
@@ -112,13 +112,17 @@ def _sha256_file(path: Path) -> str:
 
 
 def archive_files(archive: Path) -> list[Path]:
-    """The data files of an archive: an ``.npz`` / ``.mcap`` file, or a run dir's ``*.mcap``."""
+    """The data files of an archive: an ``.npz`` / ``.mcap`` file, or a run dir's segments (a segment's
+    ``loco recover`` copy in its place, as the archive reader reads it) and ``*.npz``."""
+    from pipeline.archive.reader import recovered_or
+
     archive = Path(archive)
     if not archive.exists():
         raise FileNotFoundError(f"no archive at {archive}")
     if archive.is_file():
         return [archive]
-    files = sorted(archive.glob("*.mcap")) + sorted(archive.glob("*.npz"))
+    segments = [f for f in sorted(archive.glob("*.mcap")) if not f.name.endswith(".recovered.mcap")]
+    files = [recovered_or(f) for f in segments] + sorted(archive.glob("*.npz"))
     if not files:
         raise UserError(f"{archive} holds no .mcap segments (nor .npz columns)")
     return files
@@ -246,7 +250,6 @@ def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[s
             "com": t(com),
             "world_state": t(np.concatenate([ct.q_world, ct.qd_world], 1)),
             "origin": t(ct.origin),
-            "reward": reward,
             "episode": t(traj, torch.int64),
             "step": t(step, torch.int64),
             "collector": t(coll, torch.int64),
@@ -259,7 +262,7 @@ def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[s
                 "state": t(np.concatenate([ct.q_next, ct.qd_next], 1)),
                 "com": t(com_next),
                 "world_state": t(np.concatenate([ct.q_next_world, ct.qd_next_world], 1)),
-                "reward": reward.clone(),
+                "reward": reward,  # once, under ``next`` (TorchRL's layout)
                 "done": t(term | trunc, torch.bool),
                 "terminated": t(term, torch.bool),
                 "truncated": t(trunc, torch.bool),
@@ -369,7 +372,7 @@ class OfflineDataset:
         stats["tau_std"] = torch.cat([u_std.mean().repeat(N_Q - N_U), u_std])
         for k, v in compute_stats(dynamics_batch(tr, "lnn_com"), self.dt).items():
             stats[f"com_{k}"] = v
-        for key, name in (("observation", "obs"), ("action", "act"), ("reward", "reward")):
+        for key, name in (("observation", "obs"), ("action", "act"), (("next", "reward"), "reward")):
             x = tr[key].float()
             stats[f"{name}_mean"] = x.mean(0)
             stats[f"{name}_std"] = x.std(0).clamp_min(1e-3) if len(x) > 1 else torch.ones_like(x[0])

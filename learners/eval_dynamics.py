@@ -40,19 +40,24 @@ import json
 import math
 import sys
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+import tyro
+from tqdm import tqdm
+from tyro.conf import Positional
 
 from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
+from learners.devices import check_device
 from learners.registry import DYNAMICS_VARIANTS as VARIANTS
 from learners.registry import LNN_FULL
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.runfolder import rewrite_deprecated, sub
 from pipeline.sim.frames import window_to_start_frame, wrap_angle
 from schemas.manifest import CheckpointManifest
 
@@ -61,16 +66,16 @@ from schemas.manifest import CheckpointManifest
 class EvalConfig:
     """Evaluate dynamics checkpoints on the test episodes of an archive."""
 
-    archive: Path
-    """The archive the checkpoints were trained on (run dir, .mcap or .npz)."""
-    checkpoints: Path = Path("checkpoints")
-    """Checkpoint root."""
+    archive: Annotated[Positional[Path], tyro.conf.arg(metavar="RUN")]
+    """The run folder (or .mcap / .npz archive) the checkpoints were trained on."""
+    checkpoints: Path | None = None
+    """Checkpoint root (default ``<run>/checkpoints``)."""
     variants: tuple[str, ...] = VARIANTS
     """Dynamics variants to evaluate."""
     seeds: tuple[int, ...] | None = None
     """Seeds to evaluate (default: every seed found)."""
-    out: Path = Path("eval")
-    """Output directory (JSON, CSV, PNG)."""
+    out: Path | None = None
+    """Output directory: JSON, CSV, PNG (default ``<run>/eval``)."""
     horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
     """Open-loop horizons k."""
     max_windows: int = 256
@@ -488,10 +493,17 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     bad = [v for v in cfg.variants if v not in VARIANTS]
     if bad:
         raise UserError(f"unknown dynamics variant {bad[0]!r}; choose from {', '.join(VARIANTS)}")
+    cfg = replace(cfg, checkpoints=cfg.checkpoints or sub(cfg.archive, "checkpoints"),
+                  out=cfg.out or sub(cfg.archive, "eval"))
+    check_device(cfg.device)
     if not Path(cfg.checkpoints).is_dir():
-        raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}")
+        raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}; train with `loco learn {cfg.archive} --all`")
     found = discover(cfg.checkpoints, cfg.variants)
     chosen = main_checkpoints(found, cfg.seeds)
+    for v in cfg.variants:  # requested but absent: one line each, never a silent skip
+        if not any(cv == v for cv, _ in chosen):
+            print(f"loco eval-dynamics: warning: no full-data {v} checkpoint under {cfg.checkpoints}; {v} skipped "
+                  f"(train it with `loco learn {cfg.archive} --variant {v}`)", file=sys.stderr, flush=True)
     if not chosen and not cfg.sample_efficiency:
         raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
@@ -504,7 +516,9 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     q_std, qd_std = state_scales(ds)
 
     kstep, physics, curves, warnings = [], [], {}, []
-    for (v, seed), f in sorted(chosen.items()):
+    bar = tqdm(sorted(chosen.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
+    for (v, seed), f in bar:
+        bar.set_postfix_str(f"{v} seed {seed}")
         if f.manifest.data_hash != ds.data_hash:
             warnings.append(f"{f.path}: trained on data {f.manifest.data_hash[:19]}, evaluating on {ds.data_hash[:19]}")
         model = load_checkpoint(f.path).build()
@@ -537,18 +551,21 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         "figures": figures,
         "warnings": warnings,
     }
-    (out / "eval.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    tmp = out / ".eval.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2, default=float) + "\n")
+    tmp.replace(out / "eval.json")
     return result
 
 
 @entry_point("loco eval-dynamics")
 def main(argv: list[str]) -> int:
     """``loco eval-dynamics`` entry point: writes ``<out>/eval.json`` and prints the claims."""
+    argv = rewrite_deprecated(argv, "loco eval-dynamics", positional=("--archive",))
     cfg = parse(EvalConfig, argv, "loco eval-dynamics", description=__doc__.split("\n\n")[0])
     if not Path(cfg.archive).exists():
-        raise FileNotFoundError(f"no archive at {cfg.archive}")
+        raise FileNotFoundError(f"no run folder or archive at {cfg.archive}")
     result = evaluate(cfg)
-    print(json.dumps({"out": str(cfg.out), "claims": result["claims"]}, default=float))
+    print(json.dumps({"out": str(cfg.out or sub(cfg.archive, "eval")), "claims": result["claims"]}, default=float))
     return 0
 
 

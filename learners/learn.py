@@ -2,12 +2,13 @@
 
 Examples::
 
-    loco learn --variant lnn_fd --archive runs/demo --steps 2000 --seed 0
-    loco learn --all --archive runs/demo --max-transitions 10000
-    loco learn --variant bnn --archive runs/live --follow --publish-every-s 60
-    torchrun --nproc-per-node 2 .venv/bin/loco learn --variant bnn --archive runs/demo
+    loco learn runs/demo --variant lnn_fd --steps 2000 --seed 0
+    loco learn runs/demo --all --max-transitions 10000
+    loco learn runs/live --variant bnn --follow --publish-every-s 60
+    torchrun --nproc-per-node 2 .venv/bin/loco learn runs/demo --variant bnn
 
-Each run writes ``<checkpoints>/<variant>/<version>/`` (weights, manifest, ``metrics.csv``) and
+Each run writes ``<checkpoints>/<variant>/<version>/`` (default ``runs/<id>/checkpoints``: weights,
+manifest, ``metrics.csv``) and
 prints one JSON line per checkpoint. ``--follow`` keeps training while a recorder adds segments:
 every ``--poll-s`` it looks for newly *finished* segments (valid MCAP footer,
 ``pipeline.archive.reader.finished_segments``), reloads the data set (normalisation stays
@@ -21,34 +22,38 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+import tyro
+from tyro.conf import Positional
 
 from learners import ddp
 from learners.dataset import DatasetConfig, OfflineDataset, archive_files, load_columns
-from learners.registry import LEARN_VARIANTS
+from learners.devices import check_device
+from learners.registry import LEARN_VARIANTS, LearnVariant
 from learners.store import save_checkpoint
 from learners.train import TrainConfig, Trainer, make_task
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.runfolder import rewrite_deprecated, sub
 
 
 @dataclass(frozen=True)
 class LearnConfig:
     """Train one variant (``--variant``) or all of them (``--all``) from an archive."""
 
-    archive: Path
-    """Run directory ``runs/<id>`` (MCAP segments), one ``.mcap`` segment, or an ``.npz`` of columns."""
-    variant: str | None = None
-    """One of bnn, lnn_fd, lnn_diag, lnn_id, lnn_com, estimator, actuator, dreamer."""
+    archive: Annotated[Positional[Path], tyro.conf.arg(metavar="RUN")]
+    """The run folder ``runs/<id>`` (MCAP segments), one ``.mcap`` segment, or an ``.npz`` of columns."""
+    variant: LearnVariant | None = None
+    """The variant to train (or ``--all``)."""
     all: bool = False
     """Train every variant in turn."""
-    checkpoints: Path = Path("checkpoints")
-    """Checkpoint root."""
+    checkpoints: Path | None = None
+    """Checkpoint root (default ``<run>/checkpoints``)."""
     seed: int = 0
     """Seed of weights and sampling (recorded in the manifest)."""
     steps: int = 2000
@@ -65,7 +70,8 @@ class LearnConfig:
     hidden: int = 256
     """Hidden width of the [hidden, hidden] networks (actuator net: fixed [32, 32])."""
     init_from: Path | None = None
-    """Start from this checkpoint's weights (same variant), e.g. fine-tune a one-step model on rollouts."""
+    """Start from this checkpoint's weights (same variant; a version dir or ``<root>/<variant>``), e.g.
+    fine-tune a one-step model on rollouts."""
     rollout_horizon: int = 1
     """Train bnn / lnn_fd / lnn_diag on H-step open-loop rollout losses (H > 1; 1 = one-step loss)."""
     max_transitions: int | None = None
@@ -263,7 +269,10 @@ def run(cfg: LearnConfig) -> list[Path]:
     if bad:
         raise UserError(f"unknown variant {bad[0]!r}; choose one of {', '.join(LEARN_VARIANTS)}")
     if not Path(cfg.archive).exists():
-        raise FileNotFoundError(f"no archive at {cfg.archive}")
+        raise FileNotFoundError(f"no run folder or archive at {cfg.archive}")
+    if cfg.checkpoints is None:
+        cfg = replace(cfg, checkpoints=sub(cfg.archive, "checkpoints"))
+    check_device(cfg.device)
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:
         raise UserError("--steps, --dreamer-steps, --batch-size and --eval-every must be >= 1")
     if cfg.threads:
@@ -288,6 +297,7 @@ def run(cfg: LearnConfig) -> list[Path]:
 @entry_point("loco learn")
 def main(argv: list[str]) -> int:
     """``loco learn`` entry point."""
+    argv = rewrite_deprecated(argv, "loco learn", positional=("--archive",))
     cfg = parse(LearnConfig, argv, "loco learn", description=__doc__.split("\n\n")[0])
     run(cfg)
     return 0

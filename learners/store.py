@@ -41,6 +41,7 @@ from typing import Annotated, Any
 import torch
 import tyro
 from torch import nn
+from tyro.conf import Positional
 
 from pipeline.bus import BusConfig, ckpt_key, open_session
 from pipeline.cliutil import entry_point, parse
@@ -507,10 +508,12 @@ def fetch_checkpoint(session: Any, variant: str, version: int | str = "latest", 
 
 @dataclass(frozen=True)
 class ServeConfig:
-    """``loco serve-checkpoints``: answer ``loco/ckpt/<variant>/<version|latest>`` queries."""
+    """``loco serve-checkpoints [RUN]``: answer ``loco/ckpt/<variant>/<version|latest>`` queries."""
 
-    root: Path = Path("checkpoints")
-    """Checkpoint root directory."""
+    run: Annotated[Positional[Path | None], tyro.conf.arg(metavar="RUN")] = None
+    """The run folder whose ``checkpoints/`` to serve."""
+    checkpoints: Path | None = None
+    """Checkpoint root to serve (default ``<run>/checkpoints``, else ``checkpoints``)."""
     bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
     """Zenoh session options."""
     duration_s: float | None = None
@@ -520,12 +523,17 @@ class ServeConfig:
 @entry_point("loco serve-checkpoints")
 def serve_main(argv: list[str]) -> int:
     """Serve checkpoints over a Zenoh queryable until interrupted."""
+    from pipeline.runfolder import rewrite_deprecated, sub
+
+    argv = rewrite_deprecated(argv, "loco serve-checkpoints", renames={"--root": "--checkpoints"})
     cfg = parse(ServeConfig, argv, "loco serve-checkpoints")
-    if not cfg.root.is_dir():
-        raise FileNotFoundError(f"no checkpoint root at {cfg.root}")
+    root = cfg.checkpoints or (sub(cfg.run, "checkpoints") if cfg.run is not None else Path("checkpoints"))
+    if not root.is_dir():
+        raise FileNotFoundError(f"no checkpoint root at {root}")
     session = open_session(cfg.bus)
-    server = CheckpointServer(session, cfg.root)
-    print(f"loco serve-checkpoints: serving {cfg.root} on loco/ckpt/** (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    server = CheckpointServer(session, root)
+    print(f"loco serve-checkpoints: serving {root} (and the shipped {shipped_root()}) on loco/ckpt/** "
+          "(Ctrl-C to stop)", file=sys.stderr, flush=True)
     start = time.monotonic()
     try:
         while cfg.duration_s is None or time.monotonic() - start < cfg.duration_s:

@@ -3,18 +3,21 @@
 For each ``--variant``, runs ``--episodes`` episodes of ``--seconds`` in MuJoCo (``Go1BatchEnv``
 with one robot) over a command schedule split evenly over the episode (default: 0.5 m/s forward,
 then forward while turning, then lateral), planning every control step from the estimator's state
-(or ``--privileged`` true canonical state). Checkpoints come from ``--checkpoints DIR`` or, with
-``--from-zenoh``, from ``loco serve-checkpoints`` (sha256 verified either way); ``--follow``
-switches to each newer ``latest`` between episodes.
+(or ``--privileged`` true canonical state). Checkpoints come from ``--checkpoints DIR`` (default
+``<run>/checkpoints`` when a run folder is given) or, with ``--from-zenoh``, from
+``loco serve-checkpoints`` (sha256 verified either way); ``--follow`` switches to each newer
+``latest`` between episodes. Every stand-in for a missing checkpoint (true state for the estimator,
+the PD law for the actuator net, closed-form reward, another warm-start policy) is a warning on
+stderr and listed under ``fallbacks`` in the record (and so in ``loco report``).
 
 Per variant it prints a table row (stderr) and one JSON line (stdout) with the tracking RMSE
 (body-frame linear velocity xy, yaw rate), fall rate, mean return and the controller frequency per
-step (median, p25, p75, min, max); ``--out DIR`` also writes the record with per-episode details,
-``--rrd FILE`` a Rerun trace (one file; with several variants, one per variant).
+step (median, p25, p75, min, max); ``--out DIR`` (default ``<run>/plan``) also writes the record
+with per-episode details, ``--rrd FILE`` (default ``<run>/plan/<variant>.rrd``) a Rerun trace.
 
 Example::
 
-    loco plan --variant lnn_fd bnn oracle --preset realtime --seconds 6 --rrd runs/plan.rrd --out runs/plan
+    loco plan runs/<id> --variant lnn_fd bnn oracle --preset realtime --seconds 6
 """
 
 from __future__ import annotations
@@ -28,16 +31,19 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import torch
 import tyro
+from tqdm import tqdm
+from tyro.conf import Positional
 
 from learners.registry import DYNAMICS_VARIANTS, PlanVariant
 from learners.store import read_manifest
 from pipeline.bus import BusConfig, open_session
 from pipeline.cliutil import emit, entry_point, parse
 from pipeline.errors import UserError
+from pipeline.runfolder import sub
 from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
 from pipeline.sim.frames import to_heading_frame
-from planners.controller import Controller, StepInfo, obs_config_for
+from planners.controller import Controller, StepInfo, obs_config_for, warm_policy
 from planners.loading import Components, LocalSource, Source, ZenohSource, load_components
 from planners.mppi import MPPIConfig
 from planners.rerun_trace import PlanTrace
@@ -52,14 +58,16 @@ DEFAULT_SCHEDULE: tuple[tuple[float, float, float], ...] = ((0.5, 0.0, 0.0), (0.
 class PlanConfig:
     """``loco plan``: closed-loop planning episodes in MuJoCo with an evaluation record."""
 
+    run: Annotated[Positional[Path | None], tyro.conf.arg(metavar="RUN")] = None
+    """The run folder ``runs/<id>``: checkpoints from ``<run>/checkpoints``, records and traces to ``<run>/plan``."""
     variant: tuple[Variant, ...] = ("lnn_fd",)
     """Model(s) to plan with: a dynamics variant, ``expert`` (the PPO policy alone), ``policy`` (the
     cloned π_θ alone, the planner's warm start: does planning add anything?) or ``oracle`` (MPPI with
     MuJoCo as the model)."""
     preset: PresetName | None = None
     """MPPI preset; default ``default`` (``oracle`` for the oracle)."""
-    checkpoints: Path = Path("checkpoints")
-    """Local checkpoint root (``<root>/<variant>/<version>/``)."""
+    checkpoints: Path | None = None
+    """Local checkpoint root (``<root>/<variant>/<version>/``; default ``<run>/checkpoints``, else ``checkpoints``)."""
     from_zenoh: bool = False
     """Fetch checkpoints from ``loco serve-checkpoints`` instead of ``--checkpoints``."""
     bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
@@ -70,8 +78,8 @@ class PlanConfig:
     """Between episodes, switch to a newer ``latest`` dynamics checkpoint when one appears."""
     fetch_timeout: float = 10.0
     """Seconds to wait for a checkpoint over Zenoh."""
-    cache_dir: Path = Path(".cache/checkpoints")
-    """Where fetched checkpoints are written."""
+    cache_dir: Path | None = None
+    """Where fetched checkpoints are written (default ``<run>/plan/fetched``, else ``.cache/checkpoints``)."""
     privileged: bool = False
     """Plan from the true canonical state instead of the estimator's."""
     episodes: int = 1
@@ -81,9 +89,9 @@ class PlanConfig:
     schedule: tuple[tuple[float, float, float], ...] = DEFAULT_SCHEDULE
     """Commands (vx, vy, wz) applied in equal parts of each episode."""
     rrd: Path | None = None
-    """Write a Rerun recording here."""
+    """Write a Rerun recording here (default with a run folder: ``<run>/plan/<variant>.rrd``)."""
     out: Path | None = None
-    """Directory for the JSON evaluation records."""
+    """Directory for the JSON evaluation records (default ``<run>/plan`` with a run folder)."""
     seed: int = 0
     """Seed of the env (initial yaw, joint noise) and of the planner's noise."""
     threads: int = 1
@@ -134,6 +142,8 @@ class Evaluator:
         self.mppi = MPPIConfig.preset(self.preset, seed=cfg.seed)
         self.comps = self._load()
         self.global_step = 0
+        self.fallbacks: list[str] = []
+        """Stand-ins for missing checkpoints, one sentence each (warned on stderr, kept in the record)."""
 
     def _load(self) -> Components:
         return load_components(self.variant, self.source, self.cfg.version, self.cfg.allow_random,
@@ -164,6 +174,8 @@ class Evaluator:
         cfg = self.cfg
         env, ctrl = self._make()
         lin_sq, yaw_sq, plan_s, control_s, plan_cpu, episodes = [], [], [], [], [], []
+        bar = tqdm(total=cfg.episodes * round(cfg.seconds / env.ctrl_dt), desc=f"plan {self.variant}", unit="step",
+                   disable=None, dynamic_ncols=True, leave=False)
         for ep in range(cfg.episodes):
             if cfg.follow and ep > 0:
                 text = self._maybe_follow()
@@ -193,12 +205,14 @@ class Evaluator:
                 if self.trace is not None:
                     self._log(env, out, info, cmd, k)
                 self.global_step += 1
+                bar.update()
                 if out.terminated[0]:
                     fell = True
                     self._event(f"{self.variant} episode {ep}: fell at t={k * env.ctrl_dt:.2f} s", "WARN")
                     break
             episodes.append({"episode": ep, "return": ep_return, "fell": fell, "steps": k + 1,
                              "dynamics": self.comps.origin.get("dynamics", self.variant)})
+        bar.close()
         ctrl_desc = ctrl.describe()
         ctrl.close()
         record: dict[str, Any] = {
@@ -217,6 +231,7 @@ class Evaluator:
             "plan_median_hz": hz_stats(plan_s)["median_hz"],
             "plan_cpu_median_hz": hz_stats(plan_cpu)["median_hz"],
             "components": ctrl_desc,
+            "fallbacks": self.fallbacks,
         }
         self.details = {"record": record, "episodes": episodes, "control_s": control_s, "plan_s": plan_s,
                         "mppi": self.mppi.__dict__}
@@ -270,34 +285,99 @@ def print_table(records: list[dict[str, Any]]) -> None:
         print("  ".join(v.rjust(w) for v, w in zip(row, widths)), file=sys.stderr)
 
 
+def resolve_paths(cfg: PlanConfig) -> PlanConfig:
+    """Fill the run-folder defaults: ``<run>/checkpoints``, ``<run>/plan`` (records, traces, fetched)."""
+    from dataclasses import replace
+
+    if cfg.run is None:
+        return replace(cfg, checkpoints=cfg.checkpoints or Path("checkpoints"),
+                       cache_dir=cfg.cache_dir or Path(".cache/checkpoints"))
+    if not cfg.run.is_dir():
+        raise UserError(f"{cfg.run}: not a run folder")
+    plan = sub(cfg.run, "plan")
+    return replace(cfg, checkpoints=cfg.checkpoints or sub(cfg.run, "checkpoints"), out=cfg.out or plan,
+                   cache_dir=cfg.cache_dir or plan / "fetched")
+
+
+def rrd_path(cfg: PlanConfig, variant: str) -> Path | None:
+    """The Rerun trace of ``variant``: ``--rrd`` (one per variant when several), else ``<run>/plan/<variant>.rrd``."""
+    if cfg.rrd is not None:
+        return cfg.rrd if len(cfg.variant) == 1 else cfg.rrd.with_name(f"{cfg.rrd.stem}_{variant}.rrd")
+    return None if cfg.run is None else sub(cfg.run, "plan") / f"{variant}.rrd"
+
+
+def fallbacks(cfg: PlanConfig, variant: str, comps: Components) -> list[str]:
+    """One sentence per stand-in for a missing checkpoint (with the command that trains the real one)."""
+    run = str(cfg.run) if cfg.run is not None else "RUN"
+    warm = warm_policy(comps)[1]
+    out: list[str] = []
+    if variant in DYNAMICS_VARIANTS:
+        if comps.estimator is None and not cfg.privileged:
+            out.append(f"no estimator checkpoint: planning from the TRUE simulator state (privileged); "
+                       f"train one with `loco learn {run} --variant estimator`, or pass --privileged to mean it")
+        if comps.actuator is None:
+            out.append(f"no actuator checkpoint: rollouts use the PD law instead of the actuator net; "
+                       f"train one with `loco learn {run} --variant actuator`")
+        if comps.dreamer is None:
+            out.append(f"no dreamer checkpoint: closed-form tracking reward, zero terminal value; "
+                       f"train one with `loco learn {run} --variant dreamer`")
+    if variant in (*DYNAMICS_VARIANTS, "oracle") and warm != "dreamer":
+        out.append(f"MPPI warm-starts from the {'scripted trot' if warm == 'trot' else warm} (no dreamer policy π_θ)")
+    return out
+
+
 def make_source(cfg: PlanConfig) -> tuple[Source | None, Any]:
     """The checkpoint source and the Zenoh session to close afterwards (or None)."""
+    assert cfg.checkpoints is not None and cfg.cache_dir is not None, "resolve_paths first"
     if cfg.from_zenoh:
         session = open_session(cfg.bus)
         return ZenohSource(session, cfg.cache_dir, cfg.fetch_timeout), session
     if cfg.checkpoints.is_dir():
         return LocalSource(cfg.checkpoints), None
     if not cfg.allow_random and any(v != "oracle" for v in cfg.variant):
-        raise UserError(f"no checkpoint directory at {cfg.checkpoints}")
+        hint = f"; train with `loco learn {cfg.run} --all`" if cfg.run is not None else ""
+        raise UserError(f"no checkpoint directory at {cfg.checkpoints}{hint}")
     return None, None
 
 
+def _warn(text: str) -> None:
+    print(f"loco plan: warning: {text}", file=sys.stderr, flush=True)
+
+
 def run(cfg: PlanConfig) -> list[dict[str, Any]]:
-    """Evaluate every variant of ``cfg``; returns the records (also written / traced per ``cfg``)."""
+    """Evaluate every variant of ``cfg``; returns the records (also written / traced per ``cfg``).
+
+    With several variants, one whose checkpoint is missing is a warning and skipped; with one, an error.
+    """
     if cfg.episodes < 1 or cfg.seconds <= 0:
         raise UserError("--episodes must be >= 1 and --seconds > 0")
+    cfg = resolve_paths(cfg)
     torch.set_num_threads(max(1, cfg.threads))
     source, session = make_source(cfg)
     records = []
     try:
         for variant in cfg.variant:
             trace = None
-            if cfg.rrd is not None:
-                path = cfg.rrd if len(cfg.variant) == 1 else cfg.rrd.with_name(f"{cfg.rrd.stem}_{variant}.rrd")
+            path = rrd_path(cfg, variant)
+            try:
+                ev = Evaluator(cfg, variant, source, trace=None)
+            except UserError as err:
+                if len(cfg.variant) == 1:
+                    raise
+                _warn(f"{variant} skipped: {err}")
+                continue
+            desc = ev.comps.origin
+            used = ", ".join(f"{k} {v}" for k, v in desc.items() if v != "absent")
+            print(f"loco plan: {variant} uses {used or 'no checkpoints'}", file=sys.stderr, flush=True)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
                 model = Go1BatchEnv(EnvConfig(num_envs=1)).model
                 trace = PlanTrace(path, model, application_id=f"loco_plan_{variant}")
+                ev.trace = trace
+            ev.fallbacks = fallbacks(cfg, variant, ev.comps)
+            for text in ev.fallbacks:
+                _warn(f"{variant}: {text}")
             try:
-                ev = Evaluator(cfg, variant, source, trace)
                 record = ev.run()
             finally:
                 if trace is not None:
@@ -306,10 +386,16 @@ def run(cfg: PlanConfig) -> list[dict[str, Any]]:
             emit(record)
             if cfg.out is not None:
                 cfg.out.mkdir(parents=True, exist_ok=True)
-                (cfg.out / f"plan_{variant}_{ev.preset}.json").write_text(json.dumps(ev.details, indent=1))
+                final = cfg.out / f"plan_{variant}_{ev.preset}.json"
+                tmp = final.with_name(f".{final.name}.tmp")
+                tmp.write_text(json.dumps(ev.details, indent=1))
+                tmp.replace(final)
     finally:
         if session is not None:
             session.close()
+    if not records:
+        raise UserError(f"none of the variants {', '.join(cfg.variant)} has its checkpoints; train with "
+                        f"`loco learn {cfg.run or 'RUN'} --all`")
     print_table(records)
     return records
 

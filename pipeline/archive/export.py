@@ -1,4 +1,6 @@
-"""``loco export <run> --format parquet [--out DIR]``: a run as a partitioned Parquet dataset.
+"""``loco export <run> [--format parquet|lerobot|foxglove] [--out DIR]``: a run as a partitioned Parquet
+dataset (this module), a LeRobot-style dataset (:mod:`pipeline.archive.lerobot`) or a Foxglove-ready
+MCAP (:mod:`pipeline.archive.foxglove`).
 
 One row per transition: the batch fields (vector fields as fixed-size lists) plus ``seq``,
 ``policy_id`` and ``log_time_ns`` of the batch. Hive partitioning by ``collector_id`` and
@@ -11,7 +13,9 @@ opening other files::
                       partitioning=ds.partitioning(PARTITION_SCHEMA, flavor="hive"))
     table = data.to_table(filter=(ds.field("collector_id") == "c0") & (ds.field("episode_bucket") == 0))
 
-The dataset schema metadata carries ``loco.run_id``, ``loco.obs_dim`` and ``loco.reward_terms``.
+The dataset schema metadata carries ``loco.run_id``, ``loco.obs_dim``, ``loco.reward_terms``,
+``loco.joint_names`` (the 12 joints, the order of every 12-wide column) and ``loco.units`` (column ->
+unit, from :data:`schemas.FIELDS`); each field's own metadata holds its ``unit`` and ``doc``.
 """
 
 from __future__ import annotations
@@ -33,10 +37,13 @@ from pipeline.archive.errors import ArchiveError
 from pipeline.archive.mcapio import SegmentReader
 from pipeline.archive.reader import Run, open_run
 from pipeline.cliutil import entry_point, parse
-from schemas import FIELD_NAMES, BatchHeader
+from pipeline.sim import go1_constants as go1
+from schemas import FIELD_NAMES, FIELDS_BY_NAME, BatchHeader
 
 __all__ = ["ExportConfig", "export_parquet", "main"]
 
+_FIELD_META = {f.name: {b"unit": f.unit.encode(), b"doc": f.doc.encode()} for f in FIELDS_BY_NAME.values()}
+"""Per-column Parquet field metadata: unit and meaning."""
 PARTITION_SCHEMA = pa.schema([("collector_id", pa.string()), ("episode_bucket", pa.int64())])
 
 
@@ -46,10 +53,11 @@ class ExportConfig:
 
     path: Positional[Path]
     """Run directory (runs/<run_id>) or .mcap file."""
-    format: Literal["parquet"] = "parquet"
-    """Output format."""
+    format: Literal["parquet", "lerobot", "foxglove"] = "parquet"
+    """``parquet``: hive-partitioned transitions; ``lerobot``: LeRobot-style dataset (Parquet per episode,
+    meta/info.json, stats.json); ``foxglove``: base pose, joints, contacts as Foxglove channels (MCAP)."""
     out: Path | None = None
-    """Output directory (default: <run dir>/parquet)."""
+    """Output (default: <run>/parquet, <run>/lerobot, <run>/foxglove/<run_id>.mcap)."""
     episode_bucket_size: int = 100
     """Episodes per partition bucket: episode_bucket = episode_id // this."""
     overwrite: bool = False
@@ -90,7 +98,9 @@ def _rows(header: BatchHeader, batch: pa.RecordBatch, log_time: int, bucket_size
     }
     arrays = [batch.column(name) for name in FIELD_NAMES] + list(extra.values())
     names = list(FIELD_NAMES) + list(extra)
-    return pa.RecordBatch.from_arrays(arrays, names=names)
+    batch = pa.RecordBatch.from_arrays(arrays, names=names)
+    fields = [f.with_metadata(_FIELD_META[f.name]) if f.name in _FIELD_META else f for f in batch.schema]
+    return pa.RecordBatch.from_arrays(batch.columns, schema=pa.schema(fields))
 
 
 def export_parquet(
@@ -127,6 +137,8 @@ def export_parquet(
                     b"loco.run_id": (run.run_id or header.run_id).encode(),
                     b"loco.obs_dim": str(header.obs_dim).encode(),
                     b"loco.reward_terms": json.dumps(list(header.reward_terms)).encode(),
+                    b"loco.joint_names": json.dumps(list(go1.JOINT_NAMES)).encode(),
+                    b"loco.units": json.dumps({n: FIELDS_BY_NAME[n].unit for n in FIELD_NAMES}).encode(),
                 }
                 schema_holder.append(rows.schema.with_metadata(meta))
             elif rows.schema.remove_metadata() != schema_holder[0].remove_metadata():
@@ -176,9 +188,19 @@ def export_parquet(
 def main(argv: list[str]) -> int:
     """``loco export``: prints one JSON line ``{"out", "rows", "batches", "files"}``."""
     cfg = parse(ExportConfig, argv, "loco export")
-    result = export_parquet(
-        cfg.path, cfg.out, episode_bucket_size=cfg.episode_bucket_size, overwrite=cfg.overwrite,
-        strict=not cfg.lenient, progress=cfg.progress,
-    )
+    if cfg.format == "lerobot":
+        from pipeline.archive.lerobot import export_lerobot
+
+        result = export_lerobot(cfg.path, cfg.out, overwrite=cfg.overwrite, strict=not cfg.lenient,
+                                progress=cfg.progress)
+    elif cfg.format == "foxglove":
+        from pipeline.archive.foxglove import export_foxglove
+
+        result = export_foxglove(cfg.path, cfg.out, overwrite=cfg.overwrite, strict=not cfg.lenient)
+    else:
+        result = export_parquet(
+            cfg.path, cfg.out, episode_bucket_size=cfg.episode_bucket_size, overwrite=cfg.overwrite,
+            strict=not cfg.lenient, progress=cfg.progress,
+        )
     print(json.dumps(result, sort_keys=True))
     return 0

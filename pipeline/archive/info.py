@@ -154,6 +154,7 @@ def summarize(path: Path | str) -> dict[str, Any]:
             errors.append(f"{segment.name}: unfinished (no footer)")
         segments.append({
             "name": segment.name,
+            "recovered": segment.name.endswith(".recovered.mcap"),  # loco recover's copy, read in place
             "bytes": report.file_bytes,
             "complete": report.complete,
             "messages": report.messages,

@@ -442,7 +442,7 @@ class SegmentReader:
         if error is not None and self.strict:
             raise ArchiveError(
                 f"{self.path.name}: {error}; read {stats.chunks} chunks, {self._messages} messages before it "
-                "(read leniently for the partial data, or run `loco recover`)"
+                f"(run `loco recover {self.path}`: every reader then uses the recovered copy in its place)"
             )
 
     def _bad_chunk(self, size: int, offset: int, length: int, why: str, indexed: bool) -> None:

@@ -61,6 +61,8 @@ __all__ = [
     "episode_split",
     "finished_segments",
     "open_run",
+    "recovered_copy",
+    "recovered_or",
     "split_of",
     "to_torch",
 ]
@@ -107,7 +109,7 @@ def open_run(path: Path | str, *, strict: bool = True) -> Run:
             raise ArchiveError(f"{path} holds no MCAP segment (<run_id>-<NNNN>.mcap)")
         else:
             raise ArchiveError(f"{path} holds segments of several runs: {', '.join(sorted(found))}")
-        segments = tuple(file for _, file in sorted(found.get(run_id, [])))
+        segments = tuple(recovered_or(file) for _, file in sorted(found.get(run_id, [])))
         if not segments:
             raise ArchiveError(f"{path} holds no MCAP segment of run {run_id!r}")
         return Run(path, run_id, segments, manifest, strict)
@@ -126,6 +128,18 @@ def open_run(path: Path | str, *, strict: bool = True) -> Run:
     return Run(path, run_id, (path,), manifest, strict)
 
 
+def recovered_copy(segment: Path) -> Path:
+    """Where ``loco recover`` writes a segment's repaired copy: ``<stem>.recovered.mcap`` beside it."""
+    return segment.with_name(f"{segment.stem}.recovered.mcap")
+
+
+def recovered_or(segment: Path) -> Path:
+    """The finished recovered copy of ``segment`` if ``loco recover`` wrote one, else ``segment``: every
+    reader of a run (``info``, ``learn``, ``export``, ``view``) uses the repaired data in place of the damaged."""
+    copy = recovered_copy(segment)
+    return copy if copy.is_file() and is_finished(copy) else segment
+
+
 def finished_segments(run_dir: Path | str) -> list[Path]:
     """The run's segments that are finished (valid footer), in index order: what a follower
     (``--follow``) may read completely; the segment being written is left out. Cheap (37 bytes read per
@@ -133,8 +147,10 @@ def finished_segments(run_dir: Path | str) -> list[Path]:
     found = []
     for file in Path(run_dir).glob("*.mcap"):
         parsed = layout.parse_segment_name(file.name)
-        if parsed is not None and is_finished(file):
-            found.append((parsed, file))
+        if parsed is not None:
+            file = recovered_or(file)
+            if is_finished(file):
+                found.append((parsed, file))
     return [file for _, file in sorted(found)]
 
 

@@ -100,7 +100,7 @@ def test_eval_dynamics_end_to_end(cols: dict[str, np.ndarray], tmp_path: Path, c
         run(LearnConfig(archive=archive, variant=v, checkpoints=ck, steps=4, eval_every=2, hidden=16, batch_size=32,
                         progress=False))
     out = tmp_path / "eval"
-    argv = ["--archive", str(archive), "--checkpoints", str(ck), "--variants", "bnn", "lnn_fd", "--out", str(out),
+    argv = [str(archive), "--checkpoints", str(ck), "--variants", "bnn", "lnn_fd", "--out", str(out),
             "--horizons", "1", "5", "--max-windows", "8", "--physics-states", "4", "--sample-efficiency",
             "--sizes", "60", "--se-steps", "3", "--hidden", "16"]
     assert main(argv) == 0
@@ -117,9 +117,10 @@ def test_eval_dynamics_end_to_end(cols: dict[str, np.ndarray], tmp_path: Path, c
 def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     archive = tmp_path / "a.npz"
     archive.write_bytes(b"")
-    assert main(["--archive", str(archive), "--checkpoints", str(tmp_path / "none")]) == 2
-    assert capsys.readouterr().err.strip() == f"loco eval-dynamics: error: no checkpoint root at {tmp_path / 'none'}"
-    assert main(["--archive", str(tmp_path / "missing"), "--checkpoints", str(tmp_path)]) == 2
+    assert main([str(archive), "--checkpoints", str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.strip() == (f"loco eval-dynamics: error: no checkpoint root at {tmp_path / 'none'}; "
+                                               f"train with `loco learn {archive} --all`")
+    assert main([str(tmp_path / "missing"), "--checkpoints", str(tmp_path)]) == 2
     assert "no archive at" in capsys.readouterr().err
-    assert main(["--archive", str(archive), "--checkpoints", str(tmp_path), "--variants", "estimator"]) == 2
+    assert main([str(archive), "--checkpoints", str(tmp_path), "--variants", "estimator"]) == 2
     assert "unknown dynamics variant 'estimator'" in capsys.readouterr().err

@@ -33,7 +33,7 @@ def archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _args(archive: Path, ck: Path, *extra: str) -> list[str]:
-    return ["--archive", str(archive), "--checkpoints", str(ck), "--steps", "20", "--eval-every", "10",
+    return [str(archive), "--checkpoints", str(ck), "--steps", "20", "--eval-every", "10",
             "--hidden", "32", "--batch-size", "64", "--no-progress", *extra]
 
 
@@ -94,7 +94,6 @@ def test_learn_all_variants(archive: Path, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--variant", "nope"], "unknown variant 'nope'"),
         (["--variant", "bnn", "--all"], "exactly one of"),
         ([], "exactly one of"),
     ],
@@ -105,10 +104,35 @@ def test_bad_input_is_one_line_exit_2(archive: Path, tmp_path: Path, capsys, arg
     assert err.startswith("loco learn: error:") and message in err and "\n" not in err
 
 
+def test_variant_is_a_choice_list_as_in_plan(archive: Path, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(_args(archive, tmp_path, "--variant", "nope"))
+    assert exit_info.value.code == 2 and "invalid choice 'nope'" in capsys.readouterr().err
+
+
+def test_old_archive_flag_still_works_with_a_warning(tmp_path: Path, capsys) -> None:
+    assert main(["--archive", str(tmp_path / "missing"), "--variant", "bnn"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == (f"loco learn: warning: --archive is deprecated; pass the run folder first: "
+                      f"`loco learn {tmp_path / 'missing'} ...`")
+    assert err[1] == f"loco learn: error: no run folder or archive at {tmp_path / 'missing'}"
+
+
+def test_cuda_on_a_cpu_torch_is_one_line(archive: Path, tmp_path: Path, capsys) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    assert main(_args(archive, tmp_path, "--variant", "bnn", "--device", "cuda")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("loco learn: error: --device cuda: torch ") and "use --device cpu" in err
+    assert "\n" not in err
+
+
 def test_missing_archive_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     assert main(_args(tmp_path / "missing", tmp_path, "--variant", "bnn")) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"loco learn: error: no archive at {tmp_path / 'missing'}"
+    assert err == f"loco learn: error: no run folder or archive at {tmp_path / 'missing'}"
 
 
 def test_follow_picks_up_new_segments_and_publishes(archive: Path, tmp_path: Path) -> None:

@@ -84,7 +84,7 @@ def test_recover_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[st
     result = json.loads(capsys.readouterr().out)
     assert result["lost"] is False and result["complete_input"] and result["messages"] == written.segments[0].messages
     assert Path(result["output"]) == path.with_name("r-0000.recovered.mcap")
-    assert open_run(tmp_path / "r").segments == (path,)  # the recovered copy is not taken for a segment
+    assert open_run(tmp_path / "r").segments == (path.with_name("r-0000.recovered.mcap"),)  # stands in for it
     assert recover.main([str(path)]) == 2  # output exists
     assert "exists" in capsys.readouterr().err
     cut = tmp_path / "cut.mcap"
@@ -136,3 +136,27 @@ def test_bench_functions_report_positive_rates(tmp_path: Path) -> None:
     assert rates.archive_mb_per_s > 0 and rates.raw_mb_per_s > 0 and rates.floor_mb_per_s > 0
     assert rates.ratio == rates.archive_mb_per_s / rates.raw_mb_per_s
     assert rates.floor_ratio == rates.archive_mb_per_s / rates.floor_mb_per_s
+
+
+def test_recover_is_not_a_dead_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """After `loco recover`, info, export and the learners' reader use the recovered copy in place."""
+    from learners.dataset import load_columns
+
+    written, _ = write_synthetic_run(tmp_path / "run-1", batches=6, config=WriterConfig(chunk_size=4096))
+    segment = written.segments[0].path
+    segment.write_bytes(segment.read_bytes()[: segment.stat().st_size * 2 // 3])  # a crash mid-write
+    with pytest.raises(Exception, match=f"run `loco recover {segment}`"):
+        open_run(tmp_path / "run-1").read_columns(["step"])
+    assert recover.main([str(segment)]) == 1  # recovered with loss
+    capsys.readouterr()
+    run = open_run(tmp_path / "run-1")
+    assert run.segments[0] == segment.with_name(f"{segment.stem}.recovered.mcap")
+    rows = len(run.read_columns(["step"])["step"])  # strict read works now
+    assert 0 < rows < written.transitions
+    assert info.main([str(tmp_path / "run-1"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["segments"][0]["recovered"] is True and not summary["segments"][0]["error"]
+    cols, _ = load_columns(tmp_path / "run-1")  # what `loco learn` reads
+    assert len(cols["step"]) == rows
+    assert export.main([str(tmp_path / "run-1"), "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["rows"] == rows

@@ -111,7 +111,7 @@ def checkpoint_server(tmp_path: Path):  # type: ignore[no-untyped-def]
     port = free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pipeline.cli", "serve-checkpoints", "--root", str(root), "--mode", "peer",
+        [sys.executable, "-m", "pipeline.cli", "serve-checkpoints", "--checkpoints", str(root), "--mode", "peer",
          "--listen", tcp_endpoint(port), "--connect"],
         cwd=REPO, env=env, stderr=subprocess.PIPE, text=True,
     )
