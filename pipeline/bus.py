@@ -153,6 +153,21 @@ def south_regions_gateway(names: list[str]) -> dict[str, object]:
     return {"south": [*named, {"filters": [{"modes": ["peer", "client"]}]}]}
 
 
+_ZENOH_MSG = re.compile(r'msg: "((?:[^"\\]|\\.)*)"(?:, location: Some\(Location \{ line: (\d+), column: (\d+) \}\))?')
+
+
+def zenoh_reason(err: BaseException) -> str:
+    """Zenoh's own reason for an error, on one line: the serde message and its location when Zenoh
+    gives one (``invalid type: string "x", expected a boolean (line 1, column 31)``), else the
+    first line of the error text."""
+    text = str(err).strip()
+    match = _ZENOH_MSG.search(text)
+    if match:
+        reason = match.group(1).replace('\\"', '"')
+        return reason + (f" (line {match.group(2)}, column {match.group(3)})" if match.group(2) else "")
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh.Config:
     """The ``zenoh.Config`` for ``bus``: file first, then flags, then loopback defaults.
 
@@ -169,8 +184,7 @@ def build_config(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh
         try:
             conf = zenoh.Config.from_file(str(path))
         except Exception as err:  # zenoh raises ZError with a multi-line message
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise UserError(f"bad Zenoh config {path}: {first}") from None
+            raise UserError(f"bad Zenoh config {path}: {zenoh_reason(err)}") from None
     else:
         conf = zenoh.Config()
     from_file = bus.zenoh_config is not None
@@ -231,8 +245,7 @@ def open_session(bus: BusConfig, defaults: BusDefaults = PEER_DEFAULTS) -> zenoh
     try:
         return zenoh.open(conf)
     except Exception as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise UserError(f"cannot open Zenoh session: {first}") from None
+        raise UserError(f"cannot open Zenoh session: {zenoh_reason(err)}") from None
 
 
 # ------------------------------------------------------------------------------- key expressions

@@ -9,6 +9,7 @@ from a frozen dataclass config).
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 # name -> (module:function, one-line help)
@@ -32,13 +33,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("planners.service:main", "closed-loop MPPI planner service with Rerun traces"),
     "report": ("apps.report:main", "write report.md and figures for a run"),
     "view": ("pipeline.view:main", "turn MCAP recordings into a Rerun recording"),
+    "replay": ("apps.replay:main", "publish a recording back onto the bus under a new run id"),
 }
 
 
 def _usage() -> str:
     width = max(len(name) for name in COMMANDS)
     lines = [
-        "usage: loco <command> [options]   (loco <command> --help for its options)",
+        "usage: loco <command> [options]   (loco <command> --help for its options; loco --version)",
         "",
         "Go1 quadruped dynamics learning pipeline: collect, record, learn, plan.",
         "",
@@ -48,12 +50,32 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def version() -> str:
+    """``loco <version> (git <rev>)``: the installed distribution's version, else the source tree's."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    from pipeline import __version__
+    from pipeline.provenance import git_rev
+
+    try:
+        v = dist_version("loco")
+    except PackageNotFoundError:
+        v = __version__
+    return f"loco {v} (git {git_rev(short=True)})"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Dispatch ``loco <command> ...`` to the command's ``main(argv)``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
+    if argv[0] in ("-V", "--version"):
+        print(version())
+        return 0
+    # stdout carries only a command's JSON: TorchRL's logger writes to stdout unless told otherwise
+    os.environ.setdefault("TORCHRL_CONSOLE_STREAM", "stderr")
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"loco: unknown command {name!r}; run `loco --help` for the list", file=sys.stderr)

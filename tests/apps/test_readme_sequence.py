@@ -74,6 +74,9 @@ def test_readme_sequence_ends_in_a_complete_report(tmp_path: Path) -> None:
             logs.append((command, out.stderr))
             assert out.returncode == 0, f"{line}\n{out.stderr[-3000:]}"
             assert "deprecated" not in out.stderr, out.stderr  # the README uses today's flags
+            if command in ("learn", "eval-dynamics", "plan", "report"):  # stdout: only the command's JSON
+                for text in out.stdout.splitlines():
+                    json.loads(text)
             if command == "report":
                 summary = json.loads(out.stdout.strip().splitlines()[-1])
     finally:

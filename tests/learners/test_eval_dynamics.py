@@ -121,6 +121,6 @@ def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().err.strip() == (f"loco eval-dynamics: error: no checkpoint root at {tmp_path / 'none'}; "
                                                f"train with `loco learn {archive} --all`")
     assert main([str(tmp_path / "missing"), "--checkpoints", str(tmp_path)]) == 2
-    assert "no archive at" in capsys.readouterr().err
+    assert "no run folder or archive at" in capsys.readouterr().err
     assert main([str(archive), "--checkpoints", str(tmp_path), "--variants", "estimator"]) == 2
     assert "unknown dynamics variant 'estimator'" in capsys.readouterr().err

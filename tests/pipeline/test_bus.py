@@ -173,3 +173,12 @@ def test_loco_router_listens_on_loopback_and_stops_on_sigint() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_malformed_zenoh_config_keeps_zenohs_reason(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{ scouting: { multicast: { enabled: "no" } } }')
+    with pytest.raises(UserError) as info:
+        build_config(BusConfig(zenoh_config=bad))
+    assert str(info.value) == (f'bad Zenoh config {bad}: invalid type: string "no", expected a boolean '
+                               "(line 1, column 37)")

@@ -54,3 +54,14 @@ def test_bench_sim_prints_json_fields() -> None:
     assert (record["transitions_per_s"] > 0 and record["ratio"] == round(
         record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"], 3
     )) or abs(record["ratio"] - record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"]) < 1e-2
+
+
+def test_version_and_torchrl_logs_off_stdout() -> None:
+    from pipeline import __version__
+
+    out = run_loco("--version")
+    assert out.returncode == 0 and out.stdout.startswith(f"loco {__version__} (git ")
+    code = ("import os; os.environ.pop('TORCHRL_CONSOLE_STREAM', None); from pipeline.cli import main; "
+            "main(['no-such-command']); from torchrl import torchrl_logger; torchrl_logger.info('hello from torchrl')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "hello from torchrl" not in proc.stdout and "hello from torchrl" in proc.stderr

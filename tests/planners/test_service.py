@@ -167,3 +167,37 @@ def test_expert_is_found_the_same_way_as_every_store_variant(tmp_path: Path) -> 
                 metrics={})
     own = load_components("expert", LocalSource(tmp_path / "own"), want_estimator=False)
     assert own.origin["expert"].startswith("expert/2 ") and "(shipped)" not in own.origin["expert"]
+
+
+def test_every_fallback_is_a_warning_and_in_the_record(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "ckpt"
+    save_checkpoint(root, "lnn_fd", random_dynamics("lnn_fd"), {"q_feature_index": [2, 3, 4, *range(6, 18)]})
+    out = tmp_path / "plan"
+    assert service.main(["--variant", "lnn_fd", "bnn", "--checkpoints", str(root), "--preset", "test",
+                         "--seconds", "0.06", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    err = captured.err
+    for text in ("no estimator checkpoint: planning from the TRUE simulator state",
+                 "no actuator checkpoint: rollouts use the PD law", "no dreamer checkpoint",
+                 "MPPI warm-starts from the expert"):
+        assert f"loco plan: warning: lnn_fd: {text}" in err, err
+    assert "loco plan: warning: bnn skipped: no bnn checkpoint found" in err  # an absent variant is named
+    records = [json.loads(line) for line in captured.out.splitlines() if line.startswith("{")]
+    assert [r["variant"] for r in records] == ["lnn_fd"]
+    assert len(records[0]["fallbacks"]) == 4
+    detail = json.loads((out / "plan_lnn_fd_test.json").read_text())
+    assert detail["record"]["fallbacks"] == records[0]["fallbacks"]
+    # an explicit --privileged is what the user asked for: no warning about the state
+    assert service.main(["--variant", "lnn_fd", "--checkpoints", str(root), "--preset", "test", "--seconds",
+                         "0.04", "--privileged"]) == 0
+    assert "TRUE simulator state" not in capsys.readouterr().err
+
+
+def test_plan_takes_the_run_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "runs" / "r1"
+    make_store(run / "checkpoints")
+    assert service.main([str(run), "--variant", "lnn_fd", "--preset", "test", "--seconds", "0.04"]) == 0
+    capsys.readouterr()
+    assert (run / "plan" / "plan_lnn_fd_test.json").is_file() and (run / "plan" / "lnn_fd.rrd").is_file()
+    assert service.main([str(tmp_path / "nope"), "--variant", "lnn_fd"]) == 2
+    assert "not a run folder" in capsys.readouterr().err
