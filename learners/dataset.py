@@ -22,12 +22,11 @@ Splits are by episode, deterministic and stable as a run grows: an episode goes 
 test by the archive reader's hash of ``(seed, collector, episode_id)`` (``pipeline.archive.reader.
 split_of``), so ``loco learn --follow`` never moves an episode between splits when segments arrive.
 
-Why not ``torchrl.data.datasets.BaseDatasetExperienceReplay`` + ``register_dataset``: that base
-class is built around a named, downloadable, immutable data set materialised once into a cache
-directory (``root/<dataset_id>``) and re-opened by name. Our archives are local run directories that
-keep growing while a recorder writes them (``--follow``), are split per episode into three buffers,
-and are canonicalised on load; the parts of TorchRL that matter (``TensorDictReplayBuffer``,
-``LazyTensorStorage`` / ``LazyMemmapStorage``, ``SliceSampler``) are used directly instead.
+TorchRL's dataset idiom: :mod:`learners.torchrl_dataset` registers the ``loco`` prefix with
+``torchrl.data.datasets.register_dataset``, so ``load_dataset("loco:runs/<id>", split="train")`` gives a
+``TensorDictReplayBuffer`` over exactly these rows. It is built from the archive each time rather than
+materialised into a cache (``BaseDatasetExperienceReplay``'s model): run folders keep growing while a
+recorder writes them (``--follow``) and are split per episode into three buffers.
 """
 
 from __future__ import annotations
