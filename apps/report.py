@@ -31,7 +31,7 @@ import numpy as np
 from tyro.conf import Positional
 
 from learners.registry import DYNAMICS_VARIANTS
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import atomic_dir, entry_point, parse
 from pipeline.errors import UserError
 from pipeline.provenance import git_rev
 
@@ -323,10 +323,29 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
             "fallbacks": [f"{v}: {t}" for v, t in stand_ins]}
 
 
+def refuse_unreadable(run: Path) -> None:
+    """Raise :class:`UserError` for a run that is not a directory, cannot be read
+    (:func:`pipeline.archive.info.run_problem`) or holds nothing a report is made from."""
+    from pipeline.archive.info import run_problem
+
+    if not run.is_dir():
+        raise UserError(f"{run}: not a run directory")
+    problem = run_problem(run)
+    if problem is not None:
+        raise UserError(f"cannot report on {run}: {problem} (see `loco info {run}`)")
+    if not any((run / name).exists() for name in ("manifest.json", "eval", "plan", "checkpoints")) and not any(
+            run.glob("*.mcap")):
+        raise UserError(f"{run} holds nothing to report (no manifest.json, segments, eval/, plan/ or checkpoints/)")
+
+
 @entry_point("loco report")
 def main(argv: list[str]) -> int:
     """Write the report and print its location as JSON."""
     cfg = parse(ReportConfig, argv, "loco report")
-    summary = build_report(cfg.run, cfg.out or cfg.run / "report")
+    out = cfg.out or cfg.run / "report"
+    refuse_unreadable(cfg.run)
+    with atomic_dir(out) as tmp:  # renamed into place once every file is written
+        summary = build_report(cfg.run, tmp)
+    summary["report"] = str(out / "report.md")
     print(json.dumps(summary))
     return 0

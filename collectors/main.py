@@ -38,7 +38,7 @@ from collectors.publisher import CollectorBus, PublishConfig
 from pipeline.bus import BusConfig, open_session
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
-from schemas import ID_PATTERN
+from schemas import CURRENT_VERSION, FIELDS_BY_NAME, ID_PATTERN, StartInfo
 
 
 @dataclass(frozen=True)
@@ -140,13 +140,15 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
         bus = CollectorBus(
             session, cfg.run_id, cfg.collector_id, env.obs_dim, policy.policy_id, reward_terms, cfg.publish
         )
-        bus.event("start", {
-            "envs": cfg.envs, "policy_id": policy.policy_id, "batch_steps": cfg.batch, "obs_dim": env.obs_dim,
-            "obs_extras": list(env_cfg.obs.extras()), "ctrl_dt": env.ctrl_dt, "sim_dt": env_cfg.scene.sim_dt,
-            "reward_terms": list(reward_terms), "seed": cfg.seed, "noise": cfg.noise, "episode_s": cfg.episode_s,
-            "checkpoint": str(policy.info.checkpoint) if policy.info.checkpoint else None,
-            "pid": os.getpid(), "host": socket.gethostname(),
-        })
+        bus.event("start", StartInfo(
+            schema_version=CURRENT_VERSION, obs_dim=env.obs_dim, obs_extras=tuple(env_cfg.obs.extras()),
+            action_dim=int(FIELDS_BY_NAME["action"].resolve_width(env.obs_dim, len(reward_terms)) or 0),
+            ctrl_dt=float(env.ctrl_dt),
+            sim_dt=float(env_cfg.scene.sim_dt), reward_terms=reward_terms, policy_id=policy.policy_id, envs=cfg.envs,
+            batch_steps=cfg.batch, seed=cfg.seed, noise=float(cfg.noise), episode_s=float(cfg.episode_s),
+            checkpoint=str(policy.info.checkpoint) if policy.info.checkpoint else None, pid=os.getpid(),
+            host=socket.gethostname(),
+        ).to_data())
         obs = env.reset()
         policy.reset()
         returns = np.zeros(cfg.envs)

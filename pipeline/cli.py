@@ -66,8 +66,14 @@ def version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch ``loco <command> ...`` to the command's ``main(argv)``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Dispatch ``loco <command> ...`` to the command's ``main(argv)``, under the one guard for bad
+    input (:func:`pipeline.cliutil.guarded`: one stderr line, exit 2; a closed stdout exits quietly)."""
+    from pipeline.cliutil import guarded
+
+    return guarded("loco", _dispatch, list(sys.argv[1:] if argv is None else argv))
+
+
+def _dispatch(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
@@ -89,8 +95,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"loco {name}: not available in this build ({module_name} is missing)", file=sys.stderr)
             return 2
         raise
+    from pipeline.cliutil import guarded
+
     try:
-        code = getattr(module, func_name)(rest)
+        code = guarded(f"loco {name}", getattr(module, func_name), rest)
     except KeyboardInterrupt:
         print(f"loco {name}: interrupted", file=sys.stderr)
         return 130

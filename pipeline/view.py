@@ -31,7 +31,7 @@ from tyro.conf import Positional
 
 from pipeline.archive.errors import ArchiveError
 from pipeline.archive.reader import open_run
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import atomic_path, entry_point, parse
 from pipeline.errors import UserError
 from pipeline.rerun_robot import log_floor, log_robot_static, send_robot_poses
 from pipeline.sim import go1_constants as go1
@@ -101,10 +101,11 @@ def convert(cfg: ViewConfig, rec: rr.RecordingStream, progress: bool = True) -> 
     except ArchiveError as err:
         raise UserError(str(err)) from err
     damaged = [r for r in run.reports.values() if r.error]
+    if len(cols["step"]) == 0:
+        why = f" ({damaged[0].segment.name}: {damaged[0].error})" if damaged else ""
+        raise UserError(f"{cfg.path}: no transitions to view{why}")
     for report in damaged:
         print(f"loco view: warning: {report.segment.name}: {report.error}", file=sys.stderr)
-    if len(cols["step"]) == 0:
-        raise UserError(f"{cfg.path}: no transitions to view")
     model = build_model()
     log_floor(rec, "world/floor", half_size=max(10.0, cfg.spacing * 10))
     episodes = _episodes(cols, cfg)
@@ -157,15 +158,24 @@ def main(argv: list[str]) -> int:
         if cfg.save is not None:
             raise UserError(f"{cfg.path} is already a Rerun recording; open it with `rerun {cfg.path}`")
         return subprocess.call([sys.executable, "-m", "rerun", str(cfg.path)])
+    if cfg.max_episodes < 0:
+        raise UserError(f"--max-episodes must be >= 0 (0: all), got {cfg.max_episodes}")
     rec = rr.RecordingStream("loco_view")
-    if cfg.save is not None:
-        cfg.save.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(cfg.save, default_blueprint=blueprint())
-    else:
+    if cfg.save is None:
         rec.spawn(default_blueprint=blueprint())
-    counts = convert(cfg, rec)
-    rec.flush()
-    rec.disconnect()
+        counts = convert(cfg, rec)
+        rec.flush()
+        rec.disconnect()
+    else:  # written under a temporary name, renamed into place once complete
+        if cfg.save.is_dir():
+            raise UserError(f"--save {cfg.save} is a directory; give an .rrd file name")
+        cfg.save.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(cfg.save) as tmp:
+            tmp.write_bytes(b"")  # an unwritable place fails here, before any work
+            rec.save(tmp, default_blueprint=blueprint())
+            counts = convert(cfg, rec)
+            rec.flush()
+            rec.disconnect()
     where = f"wrote {cfg.save} (open it with `rerun {cfg.save}`)" if cfg.save else "sent to the viewer"
     print(f"loco view: {counts['episodes']} episodes, {counts['transitions']} transitions; {where}")
     return 0

@@ -12,8 +12,10 @@ Wire format: one UTF-8 JSON object, keys sorted, no NaN/Infinity::
   ``"truncated"``).
 * ``stop``: exactly ``last_seq`` (int >= -1; -1 when no batch was published), ``transitions``
   (int >= 0), ``reason`` (non-empty str, e.g. ``"done"``, ``"signal"``, ``"error"``).
-* ``start``, ``heartbeat``, ``error``: any JSON object (string keys, JSON values);
-  ``error`` conventionally carries ``{"message": str}``.
+* ``start``: exactly the fields of :class:`StartInfo` (the run layout the collector publishes in,
+  and who it is); typed, every key required.
+* ``heartbeat``, ``error``: any JSON object (string keys, JSON values); ``error`` conventionally
+  carries ``{"message": str}``.
 """
 
 from __future__ import annotations
@@ -30,7 +32,10 @@ __all__ = [
     "EVENT_KINDS",
     "EVENT_SCHEMA",
     "EVENT_VERSION",
+    "START_KEYS",
     "Event",
+    "RunLayout",
+    "StartInfo",
     "decode_event",
     "encode_event",
 ]
@@ -62,6 +67,131 @@ _EPISODE_END_KEYS = frozenset({"env_id", "episode_id", "length", "return", "reas
 _STOP_KEYS = frozenset({"last_seq", "transitions", "reason"})
 
 
+@dataclass(frozen=True)
+class RunLayout:
+    """What every batch of one run shares; a run has one, pinned (see ``loco record``).
+
+    Attributes:
+        schema_version: transition schema version the batches are written in.
+        obs_dim: observation width (the ``obs`` / ``next_obs`` columns).
+        obs_extras: observation extras beyond the base layout, in order.
+        action_dim: action width.
+        ctrl_dt / sim_dt: control and physics step (s).
+        reward_terms: reward term names (the ``reward_terms`` column's width and order).
+    """
+
+    schema_version: int
+    obs_dim: int
+    obs_extras: tuple[str, ...]
+    action_dim: int
+    ctrl_dt: float
+    sim_dt: float
+    reward_terms: tuple[str, ...]
+
+    def mismatch(self, other: RunLayout) -> str | None:
+        """The first field in which ``other`` differs, as ``"name X, the run's is Y"``; None if equal."""
+        for name in ("schema_version", "obs_dim", "obs_extras", "action_dim", "ctrl_dt", "sim_dt", "reward_terms"):
+            mine, theirs = getattr(self, name), getattr(other, name)
+            if mine != theirs:
+                return f"{name} {list(theirs) if isinstance(theirs, tuple) else theirs}, the run's is " \
+                       f"{list(mine) if isinstance(mine, tuple) else mine}"
+        return None
+
+    def batch_mismatch(self, obs_dim: int, reward_terms: tuple[str, ...]) -> str | None:
+        """What a batch header can be checked against (obs width, reward terms); None if they fit."""
+        if obs_dim != self.obs_dim:
+            return f"obs_dim {obs_dim}, the run's is {self.obs_dim}"
+        if tuple(reward_terms) != self.reward_terms:
+            return f"reward_terms {list(reward_terms)}, the run's are {list(self.reward_terms)}"
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"schema_version": self.schema_version, "obs_dim": self.obs_dim, "obs_extras": list(self.obs_extras),
+                "action_dim": self.action_dim, "ctrl_dt": self.ctrl_dt, "sim_dt": self.sim_dt,
+                "reward_terms": list(self.reward_terms)}
+
+
+_START_TYPES: dict[str, str] = {
+    "schema_version": "int>=1", "obs_dim": "int>=1", "obs_extras": "strs", "action_dim": "int>=1",
+    "ctrl_dt": "float>0", "sim_dt": "float>0", "reward_terms": "strs", "policy_id": "str", "envs": "int>=1",
+    "batch_steps": "int>=1", "seed": "int", "noise": "float>=0", "episode_s": "float>0", "checkpoint": "str?",
+    "pid": "int>=0", "host": "str",
+}
+START_KEYS: frozenset[str] = frozenset(_START_TYPES)
+
+
+def _start_value(key: str, value: Any, where: str) -> Any:
+    kind = _START_TYPES[key]
+    bad = SchemaError(f"{where}: {key} must be {kind.replace('strs', 'a list of str').replace('?', ' or null')}, "
+                      f"got {value!r}"[:300])
+    if kind.startswith("int"):
+        if not is_int(value) or (kind == "int>=1" and value < 1) or (kind == "int>=0" and value < 0):
+            raise bad
+        return int(value)
+    if kind.startswith("float"):
+        if not is_finite_number(value) or (kind == "float>0" and value <= 0) or (kind == "float>=0" and value < 0):
+            raise bad
+        return float(value)
+    if kind == "strs":
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+            raise bad
+        return tuple(value)
+    if kind == "str?" and value is None:
+        return None
+    if not isinstance(value, str):
+        raise bad
+    return value
+
+
+@dataclass(frozen=True)
+class StartInfo:
+    """The typed ``data`` of a ``start`` event: the layout a collector publishes in, and who it is.
+
+    Attributes:
+        schema_version, obs_dim, obs_extras, action_dim, ctrl_dt, sim_dt, reward_terms: its
+            :class:`RunLayout`.
+        policy_id: policy name (as in the batch headers). envs: robots simulated together.
+        batch_steps: control steps per batch. seed / noise / episode_s: rollout settings.
+        checkpoint: the expert checkpoint it loaded, or None. pid / host: the process.
+    """
+
+    schema_version: int
+    obs_dim: int
+    obs_extras: tuple[str, ...]
+    action_dim: int
+    ctrl_dt: float
+    sim_dt: float
+    reward_terms: tuple[str, ...]
+    policy_id: str
+    envs: int
+    batch_steps: int
+    seed: int
+    noise: float
+    episode_s: float
+    checkpoint: str | None
+    pid: int
+    host: str
+
+    @classmethod
+    def from_data(cls, data: Mapping[str, Any]) -> StartInfo:
+        """Validate a start event's ``data`` (exact keys, types and ranges); raises :class:`SchemaError`."""
+        where = "event start data"
+        if not isinstance(data, Mapping):
+            raise SchemaError(f"{where}: must be a JSON object")
+        _check_exact_keys(data, START_KEYS, where)
+        return cls(**{key: _start_value(key, data[key], where) for key in _START_TYPES})
+
+    def to_data(self) -> dict[str, Any]:
+        """The event's ``data`` (tuples as lists)."""
+        return {key: list(v) if isinstance(v := getattr(self, key), tuple) else v for key in _START_TYPES}
+
+    @property
+    def layout(self) -> RunLayout:
+        return RunLayout(self.schema_version, self.obs_dim, self.obs_extras, self.action_dim, self.ctrl_dt,
+                         self.sim_dt, self.reward_terms)
+
+
 def _check_data(kind: str, data: dict[str, Any]) -> dict[str, Any]:
     """Validate (and normalise) ``data`` for ``kind``; returns the stored dict."""
     where = f"event {kind} data"
@@ -77,6 +207,8 @@ def _check_data(kind: str, data: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(data["reason"], str) or data["reason"] not in EPISODE_END_REASONS:
             allowed = sorted(EPISODE_END_REASONS)
             raise SchemaError(f"{where}: reason must be one of {allowed}, got {data['reason']!r}")
+    elif kind == "start":
+        data = StartInfo.from_data(data).to_data()
     elif kind == "stop":
         _check_exact_keys(data, _STOP_KEYS, where)
         _require_int(data, "last_seq", -1, where)
@@ -119,6 +251,13 @@ class Event:
         if not isinstance(self.data, Mapping):
             raise SchemaError(f"event: data must be a JSON object, got {type(self.data).__name__}")
         object.__setattr__(self, "data", _check_data(self.kind, json_safe(self.data, "event data")))
+
+    @property
+    def start(self) -> StartInfo:
+        """The typed data of a ``start`` event (raises :class:`SchemaError` for another kind)."""
+        if self.kind != "start":
+            raise SchemaError(f"event: a {self.kind} event has no start info")
+        return StartInfo.from_data(self.data)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object written by :func:`encode_event`."""

@@ -123,6 +123,9 @@ def export_parquet(
         raise ArchiveError(f"{out_dir} exists and is not empty (pass --overwrite to replace it)")
     staging = out_dir.with_name(f".{out_dir.name}.partial")  # renamed into place once complete
     shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)  # OSError (read-only, not a directory, ...) here, not in Arrow's threads
+    (staging / ".probe").write_bytes(b"")
+    (staging / ".probe").unlink()
     counts = {"rows": 0, "batches": 0}
     schema_holder: list[pa.Schema] = []
     total = _total_batches(run) if progress else None
@@ -156,7 +159,12 @@ def export_parquet(
         first = next(iterator)
     except StopIteration:
         bar.close()
+        shutil.rmtree(staging, ignore_errors=True)
         raise ArchiveError(f"{run.path} holds no transition batch") from None
+    except BaseException:
+        bar.close()
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     files: list[str] = []
 
     def chained() -> Iterator[pa.RecordBatch]:

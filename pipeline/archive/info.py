@@ -25,12 +25,12 @@ import pyarrow as pa
 from tyro.conf import Positional
 
 from pipeline.archive import layout
-from pipeline.archive.mcapio import SegmentReader
+from pipeline.archive.mcapio import INDEX_DAMAGED, SegmentReader
 from pipeline.archive.reader import open_run
 from pipeline.cliutil import entry_point, parse
 from schemas import SchemaError, decode, decode_event
 
-__all__ = ["InfoConfig", "main", "seq_gaps", "summarize"]
+__all__ = ["InfoConfig", "main", "run_problem", "seq_gaps", "summarize"]
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,8 @@ def summarize(path: Path | str) -> dict[str, Any]:
             times += [start, end]
         if report.error:
             errors.append(f"{segment.name}: {report.error}")
+        elif report.index_damaged:
+            errors.append(f"{segment.name}: damaged (recoverable): {INDEX_DAMAGED}")
         elif not report.complete:
             errors.append(f"{segment.name}: unfinished (no footer)")
         segments.append({
@@ -167,6 +169,7 @@ def summarize(path: Path | str) -> dict[str, Any]:
             "end_ns": end or 0,
             "dropped_bytes": report.dropped_bytes,
             "error": report.error,
+            "index_damaged": report.index_damaged,
         })
 
     manifest = run.manifest
@@ -229,6 +232,33 @@ def summarize(path: Path | str) -> dict[str, Any]:
     }
 
 
+def run_problem(path: Path | str) -> str | None:
+    """One line naming why the run at ``path`` cannot be read as a whole (an unreadable
+    ``manifest.json``, a segment that is not MCAP or lost data), or ``None`` when it reads cleanly.
+    An unfinished segment (no footer, nothing lost) is not a problem here."""
+    from pipeline.archive.errors import ArchiveError
+    from schemas import RunManifest
+
+    path = Path(path)
+    manifest = path / "manifest.json"
+    if path.is_dir() and manifest.exists():
+        try:
+            RunManifest.from_json(manifest.read_text())
+        except (SchemaError, OSError, UnicodeDecodeError) as err:
+            return f"{manifest} is unreadable: {' '.join(str(err).split())[:200]}"
+    if path.is_dir() and not any(path.glob("*.mcap")):
+        return None
+    try:
+        run = open_run(path, strict=False)
+    except ArchiveError as err:
+        return str(err)
+    for segment in run.segments:
+        report = SegmentReader(segment, strict=False).read_report()
+        if report.error:
+            return f"{segment.name}: {report.error}"
+    return None
+
+
 def _ratio(uncompressed: int, compressed: int) -> float | None:
     return round(uncompressed / compressed, 3) if compressed else None
 
@@ -261,6 +291,8 @@ def format_table(summary: dict[str, Any]) -> str:
     ]
     for s in summary["segments"]:
         state = "complete" if s["complete"] else (f"damaged: {s['error']}" if s["error"] else "unfinished")
+        if s.get("index_damaged") and not s["error"]:
+            state = "damaged (recoverable)"
         seg_ratio = f"{s['compression_ratio']:.2f}" if s["compression_ratio"] else "-"
         lines.append(
             f"  {s['name']:<28} {_mb(s['bytes']):>11} {s['messages']:>9} {s['chunks']:>7} {seg_ratio:>6}  {state}"

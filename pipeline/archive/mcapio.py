@@ -113,6 +113,10 @@ class ReadReport:
         dropped_bytes: bytes of the file whose content could not be used (corrupt chunks and the cut
             tail; 0 for a complete file).
         compressed_bytes / uncompressed_bytes: chunk data bytes on disk / after decompression.
+        index_damaged: the file ends with a footer, but the footer's summary offset does not lead to a
+            readable summary (e.g. a flipped byte): the data read by a scan is all there, but readers
+            that go through the index (the ``mcap`` library's) cannot read the file; ``loco recover``
+            rewrites it. Such a file is not ``complete``.
     """
 
     segment: Path
@@ -127,6 +131,7 @@ class ReadReport:
     dropped_bytes: int = 0
     compressed_bytes: int = 0
     uncompressed_bytes: int = 0
+    index_damaged: bool = False
 
     @property
     def lost(self) -> bool:
@@ -136,10 +141,15 @@ class ReadReport:
     def summary_line(self) -> str:
         """One line for a terminal."""
         state = "complete" if self.complete else ("damaged" if self.error else "unfinished (no footer)")
+        if self.index_damaged and not self.error:
+            state = f"damaged (recoverable): {INDEX_DAMAGED}"
         text = f"{self.segment.name}: {state}, {self.messages} messages in {self.chunks} chunks"
         if self.error:
             text += f"; {self.error}"
         return text
+
+
+INDEX_DAMAGED = "the footer's summary offset leads to no readable summary (index unreadable; `loco recover`)"
 
 
 class _Corrupt(Exception):
@@ -418,7 +428,8 @@ class SegmentReader:
         else:
             yield from self._read_sequential(f, size)
 
-    def _finish(self, size: int, valid: int, *, complete: bool, error: str | None, indexed: bool) -> None:
+    def _finish(self, size: int, valid: int, *, complete: bool, error: str | None, indexed: bool,
+                index_damaged: bool = False) -> None:
         """Set :attr:`report`; in strict mode raise if anything was lost."""
         problems = [*self._errors, *([error] if error else [])]
         if self._orphans:
@@ -428,8 +439,9 @@ class SegmentReader:
         self.report = ReadReport(
             segment=self.path,
             messages=self._messages,
-            complete=complete and error is None,
+            complete=complete and error is None and not index_damaged,
             error=error,
+            index_damaged=index_damaged,
             indexed=indexed,
             chunks=stats.chunks,
             bad_chunks=self._bad_chunks,
@@ -602,6 +614,7 @@ class SegmentReader:
         f.seek(pos)
         error: str | None = None
         complete = False
+        index_damaged = False
         while True:
             if pos == size:
                 break  # ends on a record boundary: unfinished, nothing detectably lost
@@ -635,6 +648,7 @@ class SegmentReader:
                 elif opcode == Opcode.DATA_END:
                     # The data section is over; what follows is the summary (not data).
                     complete = self._footer_ok(f, size)
+                    index_damaged = complete and not self._summary_ok(f, size)
                     pos = size
                     break
                 elif opcode == Opcode.FOOTER:
@@ -650,7 +664,14 @@ class SegmentReader:
                 break
             pos += _REC.size + length
             f.seek(pos)
-        self._finish(size, pos, complete=complete, error=error, indexed=False)
+        self._finish(size, pos, complete=complete, error=error, indexed=False, index_damaged=index_damaged)
+
+    def _summary_ok(self, f: IO[bytes], size: int) -> bool:
+        """The footer says there is no summary, or the summary it points at reads (CRC, records)."""
+        f.seek(size - _TAIL_LEN)
+        tail = f.read(_TAIL_LEN)
+        start = _FOOTER_BODY.unpack_from(tail, _REC.size)[0]
+        return start == 0 or self._read_summary(f, size) is not None
 
     def _footer_ok(self, f: IO[bytes], size: int) -> bool:
         if size < len(MAGIC) * 2 + _FOOTER_LEN:

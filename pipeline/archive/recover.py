@@ -93,7 +93,8 @@ class RecoverResult:
     def to_dict(self) -> dict[str, object]:
         """JSON-ready form."""
         return {
-            "source": str(self.source), "output": str(self.output), "messages": self.messages,
+            "source": str(self.source), "output": str(self.output) if self.exit_code != 2 else None,
+            "messages": self.messages,
             "chunks": self.report.chunks, "bad_chunks": self.report.bad_chunks, "schemas": self.schemas,
             "channels": self.channels, "metadata": self.metadata, "attachments": self.attachments,
             "source_bytes": self.report.file_bytes, "dropped_bytes": self.dropped_bytes,
@@ -102,6 +103,8 @@ class RecoverResult:
 
     def summary_line(self) -> str:
         """One line for a terminal."""
+        if self.exit_code == 2:
+            return f"{self.source.name}: nothing readable, no output written ({self.report.error})"
         kept = (f"kept {self.messages} messages in {self.report.chunks} chunks, {self.metadata} metadata, "
                 f"{self.attachments} attachments")
         if not self.lost:
@@ -114,7 +117,8 @@ def recover(source: Path | str, output: Path | str | None = None, *, force: bool
             chunk_size: int = 2 * 1024 * 1024) -> RecoverResult:
     """Write the readable part of ``source`` to ``output`` as a finished MCAP (see the module docstring).
 
-    The output is written to a temporary name and renamed when finished. Raises :class:`ArchiveError`
+    The output is written to a temporary name and renamed when finished; when nothing could be read
+    (exit code 2) no output is left at all. Raises :class:`ArchiveError`
     if ``source`` is missing or a directory, or if ``output`` exists (unless ``force``) or is ``source``.
     """
     source = Path(source)
@@ -127,7 +131,9 @@ def recover(source: Path | str, output: Path | str | None = None, *, force: bool
         raise ArchiveError(f"{output} exists (pass --force to overwrite)")
     reader = SegmentReader(source, strict=False, sequential=True, read_attachments=True)
     records = reader.records()
-    tmp = output.with_name(f".{output.name}.tmp")
+    if output.is_dir():
+        raise ArchiveError(f"{output} is a directory; give a file name")
+    tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
     counts = {"schemas": 0, "channels": 0, "metadata": 0, "attachments": 0, "messages": 0}
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
@@ -163,10 +169,14 @@ def recover(source: Path | str, output: Path | str | None = None, *, force: bool
             f.close()
             tmp.unlink(missing_ok=True)
             raise
-    os.replace(tmp, output)
     assert reader.report is not None
-    return RecoverResult(source, output, reader.report, counts["messages"], counts["schemas"], counts["channels"],
-                         counts["metadata"], counts["attachments"])
+    result = RecoverResult(source, output, reader.report, counts["messages"], counts["schemas"], counts["channels"],
+                           counts["metadata"], counts["attachments"])
+    if result.exit_code == 2:  # nothing readable: leave no file that looks like a recovered segment
+        tmp.unlink(missing_ok=True)
+    else:
+        os.replace(tmp, output)
+    return result
 
 
 def _copy(writer: McapWriter, record: object, schema_ids: dict[int, int], channel_ids: dict[int, int],
@@ -200,8 +210,8 @@ def main(argv: list[str]) -> int:
     if cfg.chunk_size < 1:
         raise UserError("--chunk-size must be >= 1")
     result = recover(cfg.path, cfg.out, force=cfg.force, chunk_size=cfg.chunk_size)
-    print(json.dumps(result.to_dict(), sort_keys=True) if cfg.json else result.summary_line())
     code = result.exit_code
+    print(json.dumps(result.to_dict(), sort_keys=True) if cfg.json else result.summary_line())
     if code == 2:
         print(f"loco recover: error: nothing could be read from {cfg.path}: {result.report.error}", file=sys.stderr)
     elif code == 1:

@@ -81,6 +81,12 @@ class CollectorState:
     stopped: bool = False
     lost: bool = False
     alive: bool = False
+    presumed_lost: bool = False
+    """Known from disk at a restart, no liveliness token seen yet: counts as lost until one appears."""
+    announced_seq: int = -1
+    """Highest ``last_seq`` its heartbeat / stop events said it had published."""
+    foreign: str | None = None
+    """Why its start event disagreed with the run layout (then all its batches are quarantined)."""
     start: dict[str, Any] | None = None
     heartbeat: dict[str, Any] | None = None
     gap_since: float | None = None
@@ -92,7 +98,8 @@ class CollectorState:
 
     @property
     def last_seq(self) -> int:
-        return max(self.seen.max, self.stop_last_seq)
+        """Highest seq known to be published: seen, or announced by its heartbeat or stop event."""
+        return max(self.seen.max, self.stop_last_seq, self.announced_seq)
 
     def account(self) -> CollectorAccount:
         gaps = self.seen.gaps(self.last_seq)

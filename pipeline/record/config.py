@@ -51,6 +51,12 @@ class RecordConfig:
     ack_wait_s: float = 2.0
     """With --until-collectors-stop, once done: keep confirming (``loco/<run>/ack/<collector>``) to the
     stopped collectors until they have left (liveliness token gone), at most this long (s)."""
+    seq_window: int = 1 << 20
+    """A batch whose seq is more than this beyond the highest seq seen (or announced by heartbeat / stop)
+    from its collector is quarantined as implausible, not counted as a gap (a forged seq 1e9)."""
+    max_payload_mb: float = 16.0
+    """Payloads larger than this (MiB) are quarantined by reference (size, sender key, sha256), not
+    copied; the largest real batch (``--envs 256 --batch 64``) is ~9 MiB."""
     seconds: float | None = None
     """Exit after this long (s)."""
     attach_mjcf: bool = True

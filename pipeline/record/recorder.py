@@ -26,7 +26,7 @@ from pipeline.record import transport
 from pipeline.record.accounting import CollectorState, peek_batch
 from pipeline.record.config import RecordConfig
 from pipeline.record.stage import Items, WriteStage
-from schemas import ID_PATTERN, RunManifest, SchemaError, decode, decode_event
+from schemas import ID_PATTERN, RunLayout, RunManifest, SchemaError, decode, decode_event
 
 _FAR = 1 << 62
 
@@ -45,6 +45,8 @@ class Recorder:
                             "--lost-grace-s and --ack-wait-s >= 0")
         if cfg.until_collectors_stop is not None and cfg.until_collectors_stop < 1:
             raise UserError("--until-collectors-stop must be >= 1")
+        if cfg.seq_window < 1 or cfg.max_payload_mb <= 0:
+            raise UserError("--seq-window must be >= 1 and --max-payload-mb > 0")
         self.cfg = cfg
         self.stop = stop or threading.Event()
         self.run_dir = Path(cfg.out) / cfg.run_id
@@ -65,6 +67,11 @@ class Recorder:
         self.subscribed_ns = _FAR
         self.exit_reason = "signal"
         self.manifest_error: OSError | None = None
+        self.layout: RunLayout | None = None
+        """The run's layout, pinned by the first start event (restored from disk on a restart)."""
+        self.layout_source = ""
+        self.pin: tuple[int, tuple[str, ...], str] | None = None
+        """``(obs_dim, reward_terms, what pinned them)``: from the layout, or the first batch before it."""
 
     # ------------------------------------------------------------------ helpers
     def _collector(self, collector_id: str) -> CollectorState:
@@ -135,6 +142,10 @@ class Recorder:
         for report in run.reports.values():
             if report.error:
                 self._error(f"restored from damaged segment: {report.summary_line()}")
+        for state in self.collectors.values():  # gone until a liveliness token says otherwise
+            if not state.stopped:
+                state.presumed_lost = state.lost = True
+                state.lost_since = time.monotonic()
         if old is not None:  # keep the received / recovered split of the earlier recorder where it fits
             for cid, acct in old.collectors.items():
                 state = self.collectors.get(cid)
@@ -158,6 +169,10 @@ class Recorder:
             self._quarantine(key, payload, str(err), recv_ns, collector_id if known else None)
             return
         state = self._collector(collector_id)
+        problem = self._batch_problem(collector_id, state, header)
+        if problem is not None:
+            self._quarantine(key, payload, problem, recv_ns, collector_id)
+            return
         seq = header.seq
         if seq in state.seen:
             state.duplicates += 1
@@ -173,13 +188,52 @@ class Recorder:
         self.bytes_written += len(payload)
         self.batches_written += 1
 
+    def _batch_problem(self, collector_id: str, state: CollectorState, header: Any) -> str | None:
+        """Why a schema-valid batch does not belong in this run (layout, implausible seq), or None."""
+        if state.foreign is not None:
+            return f"layout mismatch: collector {collector_id}'s start event has {state.foreign}"
+        if self.pin is None:
+            self.pin = (header.obs_dim, tuple(header.reward_terms), f"the first batch ({collector_id}/{header.seq})")
+        obs_dim, terms, source = self.pin
+        if header.obs_dim != obs_dim:
+            return f"layout mismatch: obs_dim {header.obs_dim}, the run's is {obs_dim} (pinned by {source})"
+        if tuple(header.reward_terms) != terms:
+            return (f"layout mismatch: reward_terms {list(header.reward_terms)}, the run's are {list(terms)} "
+                    f"(pinned by {source})")
+        top = state.last_seq
+        if header.seq > top + self.cfg.seq_window:
+            return (f"implausible seq {header.seq}: more than --seq-window {self.cfg.seq_window} beyond the highest "
+                    f"seq seen or announced from {collector_id} ({top})")
+        return None
+
+    def _start_problem(self, event: Any) -> str | None:
+        """How a start event disagrees with the run layout (None: it fits, or it pins the layout)."""
+        layout = event.start.layout
+        if self.layout is not None:
+            return layout.mismatch(self.layout)
+        if self.pin is not None:  # batches came first: the start event must fit what they pinned
+            obs_dim, terms, _ = self.pin
+            if layout.obs_dim != obs_dim:
+                return f"obs_dim {layout.obs_dim}, the run's is {obs_dim}"
+            if layout.reward_terms != terms:
+                return f"reward_terms {list(layout.reward_terms)}, the run's are {list(terms)}"
+        return None
+
+    def _on_oversized(self, key: str, size: int, digest: str, recv_ns: int) -> None:
+        """A payload over --max-payload-mb: quarantined by reference (size, key, hash), not stored."""
+        collector_id = collector_of(key)
+        known = ID_PATTERN.fullmatch(collector_id) is not None
+        reason = (f"oversized payload: {size} bytes > --max-payload-mb {self.cfg.max_payload_mb:g} from {key}, "
+                  f"sha256 {digest}; not stored")
+        self._quarantine(key, b"", reason, recv_ns, collector_id if known else None)
+
     def _quarantine(self, key: str, payload: bytes, reason: str, recv_ns: int, collector_id: str | None) -> None:
         self.stage.submit("write_quarantine", key, payload, reason, recv_ns)
         if collector_id is not None:
             self._collector(collector_id).quarantined += 1
         else:
             self.unattributed_quarantine += 1
-        self._error(f"quarantined {len(payload)} bytes from {key}: {reason}")
+        self._error(f"quarantined {len(payload)} bytes from {key}: {reason}"[:300])
 
     def _on_ev(self, key: str, payload: bytes, recv_ns: int) -> None:
         collector_id = collector_of(key)
@@ -194,6 +248,14 @@ class Recorder:
         digest = hash(payload)
         if digest in self.event_digests:  # the same event again (history after a restart)
             return
+        if event.kind == "start":
+            problem = self._start_problem(event)
+            if problem is not None:
+                self._collector(collector_id).foreign = problem
+                source = self.layout_source if self.layout is not None else (self.pin or ("", "", "?"))[2]
+                self._quarantine(key, payload, f"layout mismatch: start event has {problem} (pinned by {source})",
+                                 recv_ns, collector_id)
+                return
         self.event_digests.add(digest)
         self.stage.submit("write_event", collector_id, payload, recv_ns)
         self._apply_event(collector_id, event)
@@ -202,16 +264,33 @@ class Recorder:
         state = self._collector(collector_id)
         if event.kind == "start":
             state.start = dict(event.data)
+            if self.layout is None:
+                problem = self._start_problem(event)
+                if problem is not None:  # restored from disk (a live one was checked in _on_ev)
+                    state.foreign = problem
+                    return
+                self.layout = event.start.layout
+                self.layout_source = f"{collector_id}'s start event"
+                self.pin = (self.layout.obs_dim, self.layout.reward_terms, self.layout_source)
+            elif event.start.layout.mismatch(self.layout) is not None:
+                state.foreign = event.start.layout.mismatch(self.layout)
+                return
             for name in ("ctrl_dt", "sim_dt", "obs_dim", "obs_extras"):
-                if name in event.data and name not in self.run_info:
+                if name not in self.run_info:
                     self.run_info[name] = event.data[name]
         elif event.kind == "stop":
             state.stopped = True
             state.lost = False
             state.stop_last_seq = max(state.stop_last_seq, int(event.data["last_seq"]))
             state.stop_transitions = int(event.data["transitions"])
+            state.presumed_lost = False
         elif event.kind == "heartbeat":
             state.heartbeat = dict(event.data)
+            announced = event.data.get("last_seq")
+            if isinstance(announced, int) and not isinstance(announced, bool) and announced >= -1:
+                # a heartbeat is put behind the batches it counts; a forged one cannot claim more than
+                # the seq window beyond what is here
+                state.announced_seq = max(state.announced_seq, min(announced, state.seen.max + self.cfg.seq_window))
         elif event.kind == "error":
             self._error(f"collector {collector_id} reported: {event.data.get('message', event.data)}")
 
@@ -221,6 +300,10 @@ class Recorder:
             return
         state = self._collector(collector_id)
         state.alive = alive
+        if alive and state.presumed_lost:  # known from disk, and here after all
+            state.presumed_lost = state.lost = False
+            state.lost_since = None
+            return
         if alive:
             if state.lost:
                 self._error(f"collector {collector_id} is back (liveliness token again)")
@@ -247,6 +330,8 @@ class Recorder:
             self._on_alive(item[1], item[2])
         elif kind == "miss":
             self._on_miss(item[1], item[2])
+        elif kind == "oversized":
+            self._on_oversized(item[1], item[2], item[3], item[4])
         elif kind == "note":
             self._error(item[1])
 
@@ -321,6 +406,7 @@ class Recorder:
             obs_extras=tuple(info.get("obs_extras", ())),
             config={
                 "recorder": to_jsonable(asdict(self.cfg)),
+                "layout": None if self.layout is None else {**self.layout.to_dict(), "pinned_by": self.layout_source},
                 "collectors": {cid: s.start for cid, s in sorted(self.collectors.items()) if s.start is not None},
             },
             collectors={cid: s.account() for cid, s in sorted(self.collectors.items())},
@@ -401,7 +487,8 @@ class Recorder:
         try:
             self.subscribed_ns = time.time_ns()
             declared = transport.declare_subscriptions(session, cfg, items.put)
-            replayer = threading.Thread(target=transport.send_loop, args=(session, self._replays, items.put),
+            limit = transport.max_payload_bytes(cfg)
+            replayer = threading.Thread(target=transport.send_loop, args=(session, self._replays, items.put, limit),
                                         name="replay", daemon=True)
             replayer.start()
             print(json.dumps({"recorder": "up", "run_id": cfg.run_id, "dir": str(self.run_dir),

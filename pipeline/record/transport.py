@@ -9,6 +9,7 @@ Zenoh's threads).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import queue
 import time
 from collections.abc import Callable
@@ -21,18 +22,38 @@ from pipeline.record.config import RecordConfig
 Put = Callable[[tuple[Any, ...]], None]
 
 
+def max_payload_bytes(cfg: RecordConfig) -> int:
+    """``--max-payload-mb`` in bytes."""
+    return int(cfg.max_payload_mb * 2**20)
+
+
+def take(kind: str, key: str, payload: Any, limit: int) -> tuple[Any, ...]:
+    """The item for one received payload (a ``zenoh.ZBytes``): ``(kind, key, bytes, recv_ns)``, or for
+    a payload over ``limit`` bytes ``("oversized", key, size, sha256 hex, recv_ns)``: its bytes are
+    hashed and dropped here, never queued, written or copied into the quarantine."""
+    size = len(payload)
+    if size > limit:
+        data = payload.to_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        del data
+        return ("oversized", key, size, digest, time.time_ns())
+    return (kind, key, payload.to_bytes(), time.time_ns())
+
+
 def declare_subscriptions(session: Any, cfg: RecordConfig, put: Put) -> list[Any]:
     """Declare the run's subscriptions on ``session``; returns the declared entities (undeclare them
-    in reverse order). Items handed to ``put``: ``("tx" | "ev", key, payload, recv_ns)``,
-    ``("alive", key, is_put)`` and ``("miss", source, count)``."""
+    in reverse order). Items handed to ``put``: ``("tx" | "ev", key, payload, recv_ns)`` (or
+    ``("oversized", ...)``, see :func:`take`), ``("alive", key, is_put)`` and ``("miss", source, count)``."""
     import zenoh
     from zenoh import ext
 
+    limit = max_payload_bytes(cfg)
+
     def on_tx(sample: zenoh.Sample) -> None:
-        put(("tx", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        put(take("tx", str(sample.key_expr), sample.payload, limit))
 
     def on_ev(sample: zenoh.Sample) -> None:
-        put(("ev", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        put(take("ev", str(sample.key_expr), sample.payload, limit))
 
     def on_alive(sample: zenoh.Sample) -> None:
         put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
@@ -70,7 +91,8 @@ def undeclare(declared: list[Any]) -> None:
             entity.undeclare()
 
 
-def send_loop(session: Any, requests: queue.Queue[tuple[str, str, Any] | None], put: Put) -> None:
+def send_loop(session: Any, requests: queue.Queue[tuple[str, str, Any] | None], put: Put,
+              limit: int = 1 << 62) -> None:
     """Send what the recorder queues on ``requests`` until ``None`` arrives.
 
     ``("put", key, payload)``: a best-effort put (``CongestionControl.DROP``: this thread never
@@ -95,7 +117,7 @@ def send_loop(session: Any, requests: queue.Queue[tuple[str, str, Any] | None], 
         def on_reply(reply: Any, key: str = key) -> None:
             sample = reply.ok
             if sample is not None:
-                put(("replay", key, sample.payload.to_bytes(), time.time_ns()))
+                put(take("replay", key, sample.payload, limit))
 
         try:
             session.get(selector, on_reply, consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0)

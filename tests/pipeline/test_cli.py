@@ -36,7 +36,7 @@ def test_bad_argument_exits_two() -> None:
 def test_sim_user_error_is_one_line() -> None:
     out = run_loco("sim", "--envs", "0")
     assert out.returncode == 2
-    assert out.stderr.strip().splitlines() == ["loco sim: error: --envs must be >= 1 and --seconds > 0"]
+    assert out.stderr.strip().splitlines() == ["loco sim: error: --envs must be > 0, got 0"]
 
 
 def test_sim_runs_and_reports() -> None:

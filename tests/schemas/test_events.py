@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import SchemaError
-from schemas.events import EVENT_KINDS, EVENT_SCHEMA, EVENT_VERSION, Event, decode_event, encode_event
+from schemas.events import EVENT_KINDS, EVENT_SCHEMA, EVENT_VERSION, Event, StartInfo, decode_event, encode_event
 
 EPISODE_END = {"env_id": 3, "episode_id": 41, "length": 1000, "return": 812.5, "reason": "truncated"}
 STOP = {"last_seq": 99, "transitions": 409600, "reason": "done"}
@@ -35,6 +35,37 @@ def _wire(**changes: object) -> bytes:
 
 DROP = object()
 
+START = {"schema_version": 2, "obs_dim": 42, "obs_extras": ["imu"], "action_dim": 12, "ctrl_dt": 0.02,
+         "sim_dt": 0.005, "reward_terms": ["tracking", "alive"], "policy_id": "expert/3", "envs": 64,
+         "batch_steps": 64, "seed": 7, "noise": 0.0, "episode_s": 20.0, "checkpoint": None, "pid": 12, "host": "h"}
+
+
+def test_start_event_is_typed_and_gives_the_layout() -> None:
+    event = decode_event(encode_event(_event("start", START)))
+    info = event.start
+    assert info.obs_extras == ("imu",) and info.layout.obs_dim == 42
+    assert info.layout.reward_terms == ("tracking", "alive")
+    assert info.layout.mismatch(info.layout) is None
+    other = StartInfo.from_data({**START, "obs_dim": 5}).layout
+    assert info.layout.mismatch(other) == "obs_dim 5, the run's is 42"
+    assert info.layout.batch_mismatch(42, ("tracking",)) is not None
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    ({}, None), ({"obs_dim": 0}, "obs_dim must be int>=1"), ({"ctrl_dt": "0.02"}, "ctrl_dt must be float>0"),
+    ({"reward_terms": [1]}, "reward_terms must be a list of str"), ({"host": None}, "host must be str"),
+    ({"extra": 1}, "unexpected key 'extra'"), ({"policy_id": DROP}, "missing key 'policy_id'"),
+])
+def test_start_event_data_is_checked(change: dict, match: str | None) -> None:
+    data = {k: v for k, v in {**START, **change}.items() if v is not DROP}
+    if match is None:
+        assert _event("start", data).data == data
+        return
+    with pytest.raises(SchemaError, match=match):
+        _event("start", data)
+    with pytest.raises(SchemaError):
+        _event("start", {})
+
 
 @pytest.mark.parametrize(
     ("kind", "data"),
@@ -43,8 +74,7 @@ DROP = object()
         ("episode_end", {**EPISODE_END, "reason": "terminated", "return": -3.25, "length": 1}),
         ("stop", STOP),
         ("stop", {"last_seq": -1, "transitions": 0, "reason": "signal"}),
-        ("start", {"n_envs": 64, "policy_id": "expert/3", "seed": 7, "extras": ["imu"]}),
-        ("start", {}),
+        ("start", START),
         ("heartbeat", {"transitions": 123, "rate_hz": 2450.5, "nested": {"a": [1, None, True, "x"]}}),
         ("error", {"message": "mujoco: simulation unstable at step 12"}),
     ],
@@ -82,7 +112,7 @@ def test_data_is_copied_and_normalised() -> None:
     data["env_id"] = 99
     assert event.data["env_id"] == 3
     assert event.data["return"] == 12.0 and isinstance(event.data["return"], float)
-    tupled = _event("start", {"extras": ("a", "b")})
+    tupled = _event("heartbeat", {"extras": ("a", "b")})
     assert tupled.data == {"extras": ["a", "b"]}
     assert hash(event) == hash(_event())
 
