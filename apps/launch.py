@@ -8,6 +8,12 @@ collector, totals, missing and quarantined batches and lost collectors (read fro
 ``manifest.json``). When all collectors are done the recorder finishes (``--until-collectors-stop K``),
 and the launcher prints the recorder's JSON summary as its last line and exits with its status.
 
+Every argument (and an expert checkpoint's sha256) is checked before a process starts. When a child
+dies, the launcher prints its own summary line (``"exit": "recorder_died"`` when the recorder left
+none) and one stderr line naming the child, its exit status and the last line of its log, and exits
+non-zero. A collector that no recorder confirmed leaves its spool in ``logs/spool-<collector>``
+(``loco ingest`` merges it).
+
 Example::
 
     loco launch --collectors 3 --envs 4 --policy scripted --transitions 20000
@@ -180,16 +186,69 @@ class Progress:
 
 
 def _check(cfg: LaunchConfig, run_id: str) -> None:
+    """Validate everything before a process starts: the launcher's flags, every collector's and the
+    recorder's arguments, and (``--policy expert``) the checkpoint, sha256 included."""
+    from collectors.main import CollectConfig, check_config
+    from collectors.policies import load_policy
+    from pipeline.record import RecordConfig, Recorder
+
     if not ID_PATTERN.fullmatch(run_id):
         raise UserError(f"--run-id {run_id!r} must match {ID_PATTERN.pattern}")
     if cfg.collectors < 1 or cfg.envs < 1 or cfg.batch < 1:
         raise UserError("--collectors, --envs and --batch must be >= 1")
     if not 0 <= cfg.port < 65536:
         raise UserError("--port must be in 0..65535")
+    if cfg.noise < 0:
+        raise UserError(f"--noise must be >= 0, got {cfg.noise}")
+    for i in range(cfg.collectors):
+        check_config(CollectConfig(
+            run_id=run_id, collector_id=f"c{i}", envs=cfg.envs, policy=cfg.policy, checkpoint=cfg.checkpoint,
+            noise=cfg.noise, batch=cfg.batch, transitions=cfg.transitions, seconds=cfg.seconds, seed=cfg.seed + i,
+            **({} if cfg.episode_s is None else {"episode_s": cfg.episode_s}),
+        ))
+    Recorder(RecordConfig(run_id=run_id, out=cfg.out, compression=cfg.compression,
+                          until_collectors_stop=cfg.collectors))
+    if cfg.policy == "expert":  # loads and verifies the checkpoint (sha256) as each collector will
+        load_policy(cfg.policy, cfg.checkpoint, 1, cfg.noise, cfg.seed)
+    if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        raise UserError(f"--out {cfg.out} is not a directory")
 
 
-def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, Any] | None]:
-    """Run everything; returns the recorder's exit code and summary."""
+def _signal_name(code: int) -> str:
+    """``-9`` -> ``"signal SIGKILL"``, ``3`` -> ``"status 3"``."""
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"status {code}"
+
+
+def last_error_line(child: Child) -> str:
+    """The last non-empty line of the child's stderr log (else of its stdout), at most 200 characters."""
+    for path in (child.err_path, child.out_path):
+        try:
+            lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            continue
+        if lines:
+            return lines[-1][:200]
+    return "(its log is empty)"
+
+
+def child_failures(recorder: Child, collectors: list[Child], interrupted: bool) -> list[tuple[Child, int]]:
+    """The children that did not end well, the recorder first: ``(child, exit code)``."""
+    ok = {0, None} | ({-signal.SIGINT, 130, -signal.SIGTERM, 143} if interrupted else set())
+    failed = [(c, c.proc.returncode) for c in collectors if c.proc.returncode not in ok]
+    summary = recorder.last_json() or {}
+    if recorder.proc.returncode not in ok or "exit" not in summary:
+        failed.insert(0, (recorder, recorder.proc.returncode if recorder.proc.returncode is not None else -1))
+    return failed
+
+
+def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, Any]]:
+    """Run everything; returns the exit code (the recorder's, or 3 when another child failed) and the
+    summary (the recorder's, or the launcher's own when the recorder died without one)."""
     run_id = cfg.run_id or datetime.now().strftime("run-%Y%m%d-%H%M%S")
     _check(cfg, run_id)
     run_dir = Path(cfg.out) / run_id
@@ -207,7 +266,7 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
     for i in range(cfg.collectors):
         args = ["collect", "--run-id", run_id, "--collector-id", f"c{i}", "--envs", str(cfg.envs),
                 "--policy", cfg.policy, "--noise", str(cfg.noise), "--batch", str(cfg.batch),
-                "--seed", str(cfg.seed + i), *bus]
+                "--seed", str(cfg.seed + i), "--spool-dir", str(log_dir / f"spool-c{i}"), *bus]
         if cfg.checkpoint is not None:
             args += ["--checkpoint", str(cfg.checkpoint)]
         if cfg.episode_s is not None:
@@ -252,14 +311,18 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
                 recorder.proc.wait(min(cfg.stop_timeout_s, 5.0) if interrupted[0] else cfg.stop_timeout_s)
         code = stop_child(recorder, cfg.stop_timeout_s)
         stop_child(router, cfg.stop_timeout_s)
-    failed = False
-    for child in collectors:
-        if child.proc.returncode not in (0, None, -signal.SIGINT, 130) and not interrupted[0]:
-            failed = True
-            print(f"loco launch: {child.name} exited with {child.proc.returncode}; see {child.err_path}",
-                  file=sys.stderr)
-    # a collector that failed on its own (bad checkpoint, crash) makes the launch fail too
-    return (code or (3 if failed else 0)), recorder.last_json()
+    failures = child_failures(recorder, collectors, interrupted[0])
+    summary = recorder.last_json()
+    if summary is None or "exit" not in summary:  # the recorder died before its summary: ours instead
+        summary = {"launch": run_id, "dir": str(run_dir), "exit": "recorder_died",
+                   "children": {c.name: c.proc.returncode for c in children}}
+    if failures:
+        child, status = failures[0]
+        more = "; also " + ", ".join(f"{c.name} {_signal_name(n)}" for c, n in failures[1:]) if failures[1:] else ""
+        print(f"loco launch: {child.name} exited with {_signal_name(status)}: {last_error_line(child)} "
+              f"(log {child.err_path}){more}", file=sys.stderr)
+        code = code if code and code > 0 else 3
+    return code, summary
 
 
 @entry_point("loco launch")
@@ -274,11 +337,7 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     code, summary = launch(cfg, interrupted)
-    if summary is not None:
-        print(json.dumps(summary), flush=True)
-    else:
-        print("loco launch: the recorder printed no summary", file=sys.stderr)
-        return code or 1
+    print(json.dumps(summary), flush=True)
     return code
 
 

@@ -7,7 +7,9 @@ time, or on SIGINT / SIGTERM, always flushing: the partial batch is published, t
 (with ``last_seq`` and totals), then it lingers until a recorder confirms it has the stop event and
 every batch (``loco/<run>/ack/<collector>``), at most ``--linger-s`` seconds, so a recorder can still
 fetch missed batches from its cache. The last stdout line is a JSON summary of what it published
-(``"acked"``: whether a recorder confirmed).
+(``"acked"``: whether a recorder confirmed). What no recorder confirmed is kept in a local spool
+(:mod:`collectors.spool`, ``--spool-dir``): then one stderr line says so and the exit status is 3;
+``loco ingest`` merges the spool into the run.
 
 Example::
 
@@ -35,10 +37,14 @@ import tyro
 from collectors.batcher import Batcher
 from collectors.policies import PolicyKind, load_policy
 from collectors.publisher import CollectorBus, PublishConfig
+from collectors.spool import Spool
 from pipeline.bus import BusConfig, open_session
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from schemas import CURRENT_VERSION, FIELDS_BY_NAME, ID_PATTERN, StartInfo
+
+SPOOLED_EXIT = 3
+"""Exit status of a collector that left unconfirmed batches in its spool."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,9 @@ class CollectConfig:
     """After the stop event, keep the session (and the cache) up until a recorder confirms it has the
     stop and every batch (``loco/<run>/ack/<collector>``), at most this long (s): what a recorder can
     still recover after a late network cut. Without a recorder the collector waits all of it."""
+    spool_dir: Path | None = None
+    """Where batches no recorder confirmed are kept at exit (an MCAP segment; default
+    ``spool/<run_id>/<collector_id>``); merge them into the run with ``loco ingest``."""
     publish: Annotated[PublishConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PublishConfig)
     bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
 
@@ -97,7 +106,8 @@ class _StopFlag:
             signal.signal(signal.SIGTERM, self)
 
 
-def _check(cfg: CollectConfig) -> None:
+def check_config(cfg: CollectConfig) -> None:
+    """Raise :class:`UserError` for arguments a collector cannot run with (before it starts anything)."""
     for name in ("run_id", "collector_id"):
         if not ID_PATTERN.fullmatch(getattr(cfg, name)):
             raise UserError(f"--{name.replace('_', '-')} {getattr(cfg, name)!r} must match {ID_PATTERN.pattern}")
@@ -118,7 +128,7 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
     from pipeline.sim.config import EnvConfig
     from pipeline.sim.env import Go1BatchEnv
 
-    _check(cfg)
+    check_config(cfg)
     stop = stop or _StopFlag()
     policy = load_policy(cfg.policy, cfg.checkpoint, cfg.envs, cfg.noise, cfg.seed)
     env_cfg = EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s)
@@ -129,8 +139,10 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
     batcher = Batcher(cfg.envs, cfg.batch, env.obs_dim, len(reward_terms))
     steps_wanted = None if cfg.transitions is None else -(-cfg.transitions // cfg.envs)
 
+    spool = Spool(cfg.spool_dir or Path("spool") / cfg.run_id / cfg.collector_id, cfg.run_id, cfg.collector_id)
     session = open_session(cfg.bus)
     bus: CollectorBus | None = None
+    spooled: list[Path] = []
     reason = "done"
     acked = False
     episodes = 0
@@ -140,6 +152,7 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
         bus = CollectorBus(
             session, cfg.run_id, cfg.collector_id, env.obs_dim, policy.policy_id, reward_terms, cfg.publish
         )
+        bus.on_evict = spool.add_batch
         bus.event("start", StartInfo(
             schema_version=CURRENT_VERSION, obs_dim=env.obs_dim, obs_extras=tuple(env_cfg.obs.extras()),
             action_dim=int(FIELDS_BY_NAME["action"].resolve_width(env.obs_dim, len(reward_terms)) or 0),
@@ -211,6 +224,15 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
             if reason != "error":
                 acked = bus.wait_acked(cfg.linger_s, stop.hard)
             bus.close()
+            if acked:
+                spool.discard()  # everything 0..last_seq is confirmed: nothing to keep
+            else:
+                with contextlib.suppress(Exception):  # an error here must not hide the first one
+                    for seq, payload in bus.unconfirmed():
+                        spool.add_batch(seq, payload)
+                    for payload in bus.lifecycle:
+                        spool.add_event(payload)
+            spooled = spool.close()
         session.close()
     stats = bus.stats
     return {
@@ -226,6 +248,8 @@ def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]
         "transitions_per_s": round(stats.transitions / max(elapsed, 1e-9), 1),
         "reason": reason,
         "acked": acked,
+        "spooled": spool.batches,
+        "spool": [str(p) for p in spooled],
     }
 
 
@@ -238,7 +262,14 @@ def main(argv: list[str]) -> int:
     stop.install()
     summary = collect(cfg, stop)
     print(json.dumps(summary), flush=True)
-    return 0 if summary["reason"] != "error" else 1
+    if summary["reason"] == "error":
+        return 1
+    if summary["spool"]:
+        print(f"loco collect: no recorder confirmed {summary['spooled']} batch(es) of {cfg.collector_id}; spooled to "
+              f"{summary['spool'][0]} (merge with `loco ingest {summary['spool'][0]} --run runs/{cfg.run_id}`)",
+              file=sys.stderr, flush=True)
+        return SPOOLED_EXIT
+    return 0
 
 
 if __name__ == "__main__":

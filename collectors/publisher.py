@@ -158,6 +158,11 @@ class CollectorBus:
         self._queryable = session.declare_queryable(self._replay_key, self._queries.put)
         self.acked_seq: int | None = None
         """Highest ``last_seq`` a recorder confirmed (``loco/<run>/ack/<collector>``); None before any."""
+        self.have_seq = -1
+        """Highest seq up to which a recorder says it holds every batch (its progress acks while running)."""
+        self.on_evict: Any = None
+        """Called with ``(seq, payload)`` for a batch pushed out of the replay ring that no recorder has
+        confirmed (the collector's spool keeps it)."""
         self._acked = threading.Event()
         self._ack_sub = session.declare_subscriber(ack_key(run_id, collector_id), self._on_ack)
         # batches (column dicts) and encoded events, in submission order: only the publish thread puts
@@ -166,6 +171,8 @@ class CollectorBus:
         self._thread = threading.Thread(target=self._publish_loop, name=f"publish-{collector_id}", daemon=True)
         self._thread.start()
         self._closed = False
+        self.lifecycle: list[bytes] = []
+        """Encoded start and stop events, for the spool."""
 
     # ------------------------------------------------------------------ batches
     def submit(self, columns: dict[str, np.ndarray]) -> None:
@@ -243,8 +250,25 @@ class CollectorBus:
         self.stats.last_seq = seq
 
     def _remember(self, seq: int, payload: bytes) -> None:
+        evicted = None
         with self._ring_lock:
+            if len(self._ring) == self._ring.maxlen:
+                evicted = self._ring[0]
             self._ring.append((seq, payload))
+        if evicted is not None and evicted[0] > self.confirmed_seq and self.on_evict is not None:
+            self.on_evict(*evicted)
+
+    @property
+    def confirmed_seq(self) -> int:
+        """Highest seq up to which a recorder confirmed every batch (final or progress ack), -1 if none."""
+        return max(self.have_seq, -1 if self.acked_seq is None else self.acked_seq)
+
+    def unconfirmed(self) -> list[tuple[int, bytes]]:
+        """The ring's ``(seq, payload)`` that no final ack covers (what a spool must keep at exit; the
+        progress acks are not trusted here: the recorder may have died before flushing them)."""
+        acked = -1 if self.acked_seq is None else self.acked_seq
+        with self._ring_lock:
+            return [(seq, payload) for seq, payload in self._ring if seq > acked]
 
     def replayable(self, first: int, last: int) -> list[tuple[int, bytes]]:
         """Cached ``(seq, payload)`` with ``first <= seq <= last`` (at most :data:`MAX_REPLAY`)."""
@@ -305,6 +329,8 @@ class CollectorBus:
         collector stayed cut off until its end. After :meth:`flush` (the stop event) it is put directly.
         """
         payload = encode_event(Event(self.run_id, self.collector_id, kind, time.time_ns(), dict(data or {})))
+        if kind in ("start", "stop"):
+            self.lifecycle.append(payload)
         if self._thread.is_alive() and self.error is None and not self._flushing:
             try:
                 self._enqueue(payload)
@@ -316,7 +342,11 @@ class CollectorBus:
     # ------------------------------------------------------------------ recorder confirmation
     def _on_ack(self, sample: zenoh.Sample) -> None:
         try:
-            last_seq = int(json.loads(sample.payload.to_bytes())["last_seq"])
+            message = json.loads(sample.payload.to_bytes())
+            if isinstance(message, dict) and "have" in message:  # progress: the recorder holds 0..have
+                self.have_seq = max(self.have_seq, int(message["have"]))
+                return
+            last_seq = int(message["last_seq"])
         except (ValueError, KeyError, TypeError):
             return  # not an ack: ignore
         if self.acked_seq is None or last_seq > self.acked_seq:

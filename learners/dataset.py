@@ -51,6 +51,7 @@ from torchrl.data import (
 )
 
 from learners.models.base import DynamicsBatch, compute_stats
+from pipeline.archive.select import CollectorSelection
 from pipeline.errors import UserError
 from pipeline.sim.frames import canonicalize, com_canonical
 
@@ -127,7 +128,8 @@ def archive_files(archive: Path) -> list[Path]:
     return files
 
 
-def load_columns(archive: Path, max_rows: int | None = None) -> tuple[dict[str, np.ndarray], str]:
+def load_columns(archive: Path, max_rows: int | None = None,
+                 select: CollectorSelection | None = None) -> tuple[dict[str, np.ndarray], str]:
     """Read transition columns from an archive.
 
     Args:
@@ -135,6 +137,8 @@ def load_columns(archive: Path, max_rows: int | None = None) -> tuple[dict[str, 
             ``pipeline.archive.reader.open_run``), or an ``.npz`` file of columns
             (:func:`save_columns`).
         max_rows: keep at most this many rows (in file order) if given.
+        select: read only these collectors of an MCAP archive (``--collectors`` /
+            ``--exclude-collectors``); default all.
 
     Returns:
         ``(columns, data_hash)``: the hash is ``sha256:`` over the sorted (name, sha256) of the
@@ -153,13 +157,13 @@ def load_columns(archive: Path, max_rows: int | None = None) -> tuple[dict[str, 
                 parts.append({k: z[k] for k in z.files})
         cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     else:
-        cols = _read_mcap_columns(Path(archive))
+        cols = _read_mcap_columns(Path(archive), select)
     if max_rows is not None:
         cols = {k: v[:max_rows] for k, v in cols.items()}
     return cols, data_hash
 
 
-def _read_mcap_columns(archive: Path) -> dict[str, np.ndarray]:
+def _read_mcap_columns(archive: Path, select: CollectorSelection | None = None) -> dict[str, np.ndarray]:
     """Columns through the archive reader (``pipeline.archive.reader.open_run``), with the per-row
     ``collector_id`` pseudo column. Reader errors become one-line :class:`UserError`."""
     from pipeline.archive import reader
@@ -167,7 +171,8 @@ def _read_mcap_columns(archive: Path) -> dict[str, np.ndarray]:
 
     try:
         run = reader.open_run(archive)
-        return dict(run.read_columns([*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS, "collector_id"], validate=False))
+        chosen = None if select is None else select.resolve(run.collectors)
+        return dict(run.read_columns([*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS, "collector_id"], chosen, validate=False))
     except ArchiveError as err:
         raise UserError(str(err)) from None
 
@@ -326,9 +331,10 @@ class OfflineDataset:
 
     @classmethod
     def from_archive(cls, archive: Path, cfg: DatasetConfig = DatasetConfig(), max_rows: int | None = None,
-                     dt: float = 0.02) -> OfflineDataset:
-        """Build from ``runs/<id>`` (MCAP segments), one segment, or an ``.npz`` of columns."""
-        cols, data_hash = load_columns(Path(archive), max_rows)
+                     dt: float = 0.02, select: CollectorSelection | None = None) -> OfflineDataset:
+        """Build from ``runs/<id>`` (MCAP segments), one segment, or an ``.npz`` of columns (of the
+        collectors ``select`` names, default all)."""
+        cols, data_hash = load_columns(Path(archive), max_rows, select)
         return cls.from_columns(cols, cfg, data_hash, dt)
 
     def _cap(self, rows: np.ndarray, cap: int) -> np.ndarray:

@@ -40,7 +40,7 @@ import json
 import math
 import sys
 from collections import defaultdict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -55,6 +55,7 @@ from learners.devices import check_device
 from learners.registry import DYNAMICS_VARIANTS as VARIANTS
 from learners.registry import LNN_FULL
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
+from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.runfolder import rewrite_deprecated, sub
@@ -95,6 +96,8 @@ class EvalConfig:
     """Hidden width of those runs."""
     device: str = "cpu"
     """Torch device for evaluation and --sample-efficiency training."""
+    select: Annotated[CollectorSelection, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectorSelection)
+    """Which collectors of the archive to evaluate on (``--collectors`` / ``--exclude-collectors``)."""
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -508,7 +511,8 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
     ds = OfflineDataset.from_archive(cfg.archive, DatasetConfig(val_fraction=split_cfg.get("val_fraction", 0.1),
-                                                               test_fraction=split_cfg.get("test_fraction", 0.1)))
+                                                               test_fraction=split_cfg.get("test_fraction", 0.1)),
+                                     select=cfg.select)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     hmax = max(cfg.horizons)

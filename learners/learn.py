@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -37,6 +37,7 @@ from learners.devices import check_device
 from learners.registry import LEARN_VARIANTS, LearnVariant
 from learners.store import save_checkpoint
 from learners.train import TrainConfig, Trainer, make_task
+from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.runfolder import rewrite_deprecated, sub
@@ -97,6 +98,8 @@ class LearnConfig:
     """With --follow: stop after this many seconds (default: until interrupted)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    select: Annotated[CollectorSelection, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectorSelection)
+    """Which collectors of the archive to train on (``--collectors`` / ``--exclude-collectors``)."""
 
 
 def finished_files(archive: Path) -> list[Path]:
@@ -120,12 +123,12 @@ def load_dataset(cfg: LearnConfig, files: list[Path] | None = None) -> OfflineDa
     dcfg = DatasetConfig(val_fraction=cfg.val_fraction, test_fraction=cfg.test_fraction,
                          max_transitions=cfg.max_transitions, memmap_dir=cfg.memmap_dir)
     if files is None:
-        return OfflineDataset.from_archive(cfg.archive, dcfg)
+        return OfflineDataset.from_archive(cfg.archive, dcfg, select=cfg.select)
     if not files:
         raise UserError(f"{cfg.archive} has no finished segments yet")
     parts, hashes = [], []
     for f in files:
-        cols, h = load_columns(f)
+        cols, h = load_columns(f, select=cfg.select)
         parts.append(cols)
         hashes.append(h)
     keys = set.intersection(*(set(p) for p in parts))

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("pipeline.archive.info:main", "summarise a run directory or MCAP file"),
     "recover": ("pipeline.archive.recover:main", "rewrite a truncated MCAP segment from its complete chunks"),
     "export": ("pipeline.archive.export:main", "export a run to partitioned Parquet"),
+    "ingest": ("pipeline.archive.ingest:main", "merge collectors' spools into a run, exactly once"),
     "train-expert": ("learners.ppo.train:main", "train the PPO expert (asymmetric actor-critic)"),
     "eval-expert": ("learners.ppo.evaluate:main", "evaluate the PPO expert over a command sweep"),
     "convert-expert": ("learners.ppo.checkpoint:main", "rewrite an old-layout expert (latest/actor.pt) into the store"),

@@ -16,7 +16,11 @@ Subscriptions (all ``zenoh.ext`` where it matters):
   marked ``lost`` (with the last ``seq`` seen).
 
 Every payload is validated with :func:`schemas.decode` (events: :func:`schemas.decode_event`) and its
-header checked against the key it came on. Bad ones are counted, reported on stderr (rate-limited)
+header checked against the key it came on, against the run's layout (pinned by the first typed start
+event, or the first batch before any: obs width, reward terms; a collector whose start event
+disagrees has all its batches quarantined), and its seq against ``--seq-window`` beyond the highest
+seen or announced; a payload over ``--max-payload-mb`` is hashed in Zenoh's callback and quarantined
+by reference (size, key, sha256), never copied. Bad ones are counted, reported on stderr (rate-limited)
 and written unchanged to the quarantine channel; the recorder keeps going. Good ones are written as
 they came (no re-encoding) through :class:`pipeline.archive.writer.SegmentWriter` on a thread of its
 own (compression, CRC and file writes overlap with receiving and validating), chunks flushed at least
@@ -32,8 +36,10 @@ subscribed, i.e. it came from the collector's cache as history), ``duplicates`` 
 ``gaps`` in ``0..last_seq``, ``quarantined`` payloads, ``transitions`` (rows), ``lost`` and ``stopped``.
 
 Restart: a recorder started on a run directory that already holds segments reads them first (finished
-or not; an unfinished one is read up to its last complete chunk) to rebuild the accounting, then
-opens the next segment; history from the collectors' caches (and their replay queryables) fills what
+or not; an unfinished one is read up to its last complete chunk) to rebuild the accounting (a known
+collector counts as lost until its liveliness token appears, so a recorder started after the
+collectors left ends after ``--lost-grace-s`` and names them in the manifest), then opens the next
+segment; history from the collectors' caches (and their replay queryables) fills what
 the killed recorder missed, within the caches' depth (``loco collect --cache-depth``, 256 batches).
 
 It stops on SIGINT / SIGTERM, after ``--seconds``, or with ``--until-collectors-stop N`` once N

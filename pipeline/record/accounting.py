@@ -26,6 +26,11 @@ class SeqSet:
         """Largest member, -1 when empty."""
         return self._hi[-1] if self._hi else -1
 
+    @property
+    def prefix(self) -> int:
+        """Largest n with every seq 0..n in the set, -1 when 0 is missing."""
+        return self._hi[0] if self._lo and self._lo[0] == 0 else -1
+
     def add(self, seq: int) -> bool:
         """Add ``seq``; False if it was already there."""
         lo, hi = self._lo, self._hi

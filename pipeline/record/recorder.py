@@ -365,17 +365,25 @@ class Recorder:
         return state.stopped and not state.seen.gaps(state.last_seq)
 
     def _send_acks(self, now: float, force: bool = False) -> None:
-        """Confirm to each complete stopped collector that it may go (``loco/<run>/ack/<collector>``).
+        """Confirm to each complete stopped collector that it may go (``loco/<run>/ack/<collector>``),
+        and tell each running one up to which seq it holds every batch (``{"have": n}``: batches up to
+        there that fall out of the collector's replay ring need not go to its spool).
 
         Repeated every 0.5 s (it is a best-effort put): the collector lingers, its cache and replay
         queryable still up, until one arrives or its ``--linger-s`` runs out.
         """
         for collector_id, state in self.collectors.items():
-            if not self._complete(state) or not state.alive or (now < state.ack_at and not force):
+            if not state.alive or (now < state.ack_at and not force):
                 continue
-            state.ack_at = now + 0.5
-            state.acks += 1
-            payload = json.dumps({"last_seq": state.last_seq}).encode()
+            if self._complete(state):
+                state.ack_at = now + 0.5
+                state.acks += 1
+                payload = json.dumps({"last_seq": state.last_seq}).encode()
+            elif not state.stopped and state.seen.prefix >= 0:  # progress: what its spool need not keep
+                state.ack_at = now + 0.5
+                payload = json.dumps({"have": state.seen.prefix}).encode()
+            else:
+                continue
             self._replays.put(("put", ack_key(self.cfg.run_id, collector_id), payload))
 
     # ------------------------------------------------------------------ manifest
@@ -396,6 +404,10 @@ class Recorder:
             errors.append(f"{self.unattributed_quarantine} quarantined payload(s) on keys that name no valid collector")
         if self.zenoh_missed:
             errors.append(f"zenoh reported {self.zenoh_missed} unrecoverable sample miss(es)")
+        for cid, state in sorted(self.collectors.items()):
+            if state.lost and not state.stopped and (state.seen.count or state.announced_seq >= 0):
+                errors.append(f"collector {cid} left without a stop event reaching this recorder: what it published "
+                              f"after seq {state.last_seq} is unknown here (merge its spool with `loco ingest`)")
         return RunManifest(
             run_id=self.cfg.run_id,
             created_unix_ns=self.created_unix_ns,

@@ -88,3 +88,57 @@ def test_bench_pipeline_prints_the_fields(tmp_path: Path) -> None:
         record["recorder_transitions_per_s"] / record["raw_mcap_write_transitions_per_s"], rel=0.01)
     assert record["read_ratio"] == pytest.approx(record["read_mb_per_s"] / record["raw_read_mb_per_s"], abs=2e-3)
     assert record["floor_ratio"] == pytest.approx(record["read_mb_per_s"] / record["floor_read_mb_per_s"], abs=2e-3)
+
+
+@pytest.mark.parametrize("bad", [("--transitions", "0"), ("--envs", "-2"), ("--seconds", "-1"), ("--noise", "-0.5"),
+                                 ("--run-id", "bad/id")])
+def test_launch_refuses_bad_collector_arguments_before_starting_anything(tmp_path: Path, bad: tuple[str, str]) -> None:
+    started = time.monotonic()
+    proc = _loco("launch", "--run-id", "V1", "--out", str(tmp_path / "runs"), *bad, "--no-progress", cwd=tmp_path)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert time.monotonic() - started < 20 and not (tmp_path / "runs").exists()  # no process, no run dir
+
+
+def test_launch_refuses_a_tampered_checkpoint_up_front(tmp_path: Path) -> None:
+    import shutil
+
+    ckpt = tmp_path / "expert"
+    shutil.copytree(REPO / "learners" / "ppo" / "data" / "expert", ckpt)
+    weights = next(ckpt.glob("*/weights.pt"))
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    proc = _loco("launch", "--run-id", "V2", "--out", str(tmp_path / "runs"), "--policy", "expert", "--checkpoint",
+                 str(ckpt), "--transitions", "100", "--no-progress", cwd=tmp_path)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "sha256" in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.timeout(120)
+def test_launch_names_a_dead_recorder_and_exits_non_zero(tmp_path: Path) -> None:
+    run_dir = tmp_path / "runs" / "L3"
+    proc = _loco("launch", "--run-id", "L3", "--out", str(tmp_path / "runs"), "--collectors", "2", "--envs", "2",
+                 "--batch", "10", "--seconds", "30", "--no-progress", cwd=tmp_path)
+    try:
+        first = json.loads(proc.stdout.readline())
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            manifest = read_manifest(run_dir)
+            accounts = manifest.collectors.values() if manifest else ()
+            if len(accounts) == 2 and all(a.received >= 2 for a in accounts):
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no data from the launched collectors")
+        os.kill(first["pids"]["recorder"], signal.SIGKILL)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode != 0
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["exit"] == "recorder_died" and summary["children"]["recorder"] == -signal.SIGKILL
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("loco launch: recorder exited with signal SIGKILL: "), err

@@ -136,20 +136,26 @@ def _wait_until(predicate: object, timeout: float) -> None:
 
 
 @pytest.mark.timeout(90)
-def test_collector_publishes_ordered_batches_events_and_liveliness() -> None:
+def test_collector_publishes_ordered_batches_events_and_liveliness(tmp_path: Path) -> None:
     listener = _Listener("col")
     try:
         proc = _collect("--run-id", "col", "--collector-id", "c3", "--envs", "3", "--batch", "8",
                         "--transitions", "100", "--noise", "0.2", "--policy", "random", "--linger-s", "0.5",
-                        "--connect", listener.endpoint, "--listen")
+                        "--spool-dir", str(tmp_path / "spool"), "--connect", listener.endpoint, "--listen")
         out, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0, err
+        assert proc.returncode == 3, err  # no recorder confirmed: everything went to the spool
         summary = json.loads(out.strip().splitlines()[-1])
         _wait_until(lambda: any(not up for _, up in listener.alive), 10)
     finally:
         listener.close()
     # 100 transitions, 3 envs: 34 steps -> 102 rows, batches of 8 steps (24 rows) + a last one of 2 steps
     assert summary["transitions"] == 102 and summary["batches"] == 5 and summary["last_seq"] == 4
+    assert summary["spooled"] == 5 and not summary["acked"] and "spooled to" in err
+    from pipeline.archive.reader import open_run
+
+    spool = open_run(Path(summary["spool"][0]))
+    assert [h.seq for h, _ in spool.iter_batches()] == [0, 1, 2, 3, 4]
+    assert [e.kind for e in spool.iter_events()] == ["start", "stop"]
     keys = {key for key, _, _ in listener.batches}
     assert keys == {"loco/col/tx/c3"}
     seqs = [header.seq for _, header, _ in listener.batches]
@@ -173,13 +179,14 @@ def test_collector_publishes_ordered_batches_events_and_liveliness() -> None:
 
 
 @pytest.mark.timeout(90)
-def test_sigterm_flushes_and_reports_and_replay_answers() -> None:
+def test_sigterm_flushes_and_reports_and_replay_answers(tmp_path: Path) -> None:
     from zenoh import ConsolidationMode
 
     listener = _Listener("sig")
     try:
         proc = _collect("--run-id", "sig", "--collector-id", "c0", "--envs", "2", "--batch", "5",
-                        "--seconds", "60", "--linger-s", "0.5", "--connect", listener.endpoint, "--listen")
+                        "--seconds", "60", "--linger-s", "0.5", "--spool-dir", str(tmp_path / "spool"),
+                        "--connect", listener.endpoint, "--listen")
         _wait_until(lambda: len(listener.batches) >= 3, 40)
         replies = listener.session.get("loco/sig/replay/c0?first=1;last=2", consolidation=ConsolidationMode.NONE,
                                        timeout=10)
@@ -189,7 +196,7 @@ def test_sigterm_flushes_and_reports_and_replay_answers() -> None:
         _wait_until(lambda: any(e.kind == "stop" for e in listener.events), 10)
     finally:
         listener.close()
-    assert proc.returncode == 0, err
+    assert proc.returncode == 3, err  # stopped, no recorder to confirm: spooled
     assert replayed == [1, 2], "the replay queryable re-sends exactly the asked seq range"
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["reason"] == "signal"

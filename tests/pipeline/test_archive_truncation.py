@@ -105,9 +105,12 @@ def test_truncation_at_many_offsets(segment: dict, tmp_path: Path, capsys: pytes
             for (h, b), (h0, b0) in zip(batches, segment["batches"]):
                 assert h == h0 and b.equals(b0)
 
-        result = recover.recover(path, tmp_path / "out.mcap", force=True)
+        result = recover.recover(path, tmp_path / f"out-{cut}.mcap")
         assert result.messages == messages, cut
         assert result.exit_code == (0 if not lost else (1 if messages else 2)), (cut, result.report)
+        if result.exit_code == 2:  # nothing readable: no output that looks like a recovered segment
+            assert not result.output.exists()
+            continue
         with open(result.output, "rb") as f:  # a valid, finished MCAP for mcap's own indexed reader
             reader = make_reader(f)
             assert sum(1 for _ in reader.iter_messages()) == messages
@@ -173,3 +176,28 @@ def test_loco_info_on_truncated_file_prints_one_line_no_traceback(segment: dict,
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
     assert "cut off" in out.stderr and "counted" in out.stderr
     assert "run-1-0000.mcap" in out.stdout
+
+
+def test_flipped_summary_offset_is_damaged_recoverable(segment: dict, tmp_path: Path) -> None:
+    """A flipped byte in the footer's summary offset: the data all reads by a scan, but not through the
+    index (the mcap library's reader fails): ``loco info`` says damaged (recoverable), exit 1; ``loco
+    recover`` rewrites it complete with every message."""
+    data = bytearray(segment["data"])
+    summary_start_at = len(data) - 8 - 20  # footer body: summary_start u64, summary_offset_start u64, crc u32
+    data[summary_start_at] ^= 0x01
+    path = tmp_path / "run-1-0000.mcap"
+    path.write_bytes(bytes(data))
+    with open(path, "rb") as f, pytest.raises(Exception):  # noqa: B017 - whatever the mcap library raises
+        list(make_reader(f).iter_messages())
+    report = SegmentReader(path, strict=True).read_report()
+    assert report.index_damaged and not report.complete and report.error is None
+    assert report.messages == segment["messages"]  # every message still reads
+    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "info", str(path)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 1 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "damaged (recoverable)" in out.stderr and "damaged (recoverable)" in out.stdout
+    fixed = tmp_path / "fixed.mcap"
+    assert recover.main([str(path), "-o", str(fixed)]) == 0
+    assert info.summarize(fixed)["complete"]
+    with open(fixed, "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) == report.messages

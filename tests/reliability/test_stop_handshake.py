@@ -14,12 +14,17 @@ from types import SimpleNamespace
 from pipeline.bus import BusConfig, ack_key, block_wait_before_close_us, build_config, open_session
 
 
-def _acks(recorder) -> list[tuple[str, int]]:
+def _acks(recorder, progress: list | None = None) -> list[tuple[str, int]]:
+    """The final acks queued (``progress`` collects the ``{"have": n}`` progress acks)."""
     out = []
     while not recorder._replays.empty():
         verb, key, payload = recorder._replays.get_nowait()
         assert verb == "put"
-        out.append((key, json.loads(payload)["last_seq"]))
+        message = json.loads(payload)
+        if "have" in message:
+            (progress if progress is not None else []).append((key, message["have"]))
+            continue
+        out.append((key, message["last_seq"]))
     return out
 
 
@@ -39,7 +44,9 @@ def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> N
     c0.stop_last_seq = c1.stop_last_seq = 2
     now = time.monotonic()
     recorder._send_acks(now)
-    assert _acks(recorder) == [(ack_key("h", "c0"), 2)]  # c1 has a gap, c2 has not stopped
+    progress: list = []
+    assert _acks(recorder, progress) == [(ack_key("h", "c0"), 2)]  # c1 has a gap, c2 has not stopped
+    assert progress == [(ack_key("h", "c2"), 0)]  # running c2: told it holds 0..0
     recorder._send_acks(now + 0.1)
     assert _acks(recorder) == []  # repeated every 0.5 s, not every tick
     c1.seen.add(1)
