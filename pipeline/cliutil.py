@@ -154,7 +154,9 @@ _OS_ERRORS = {
 
 def os_error_line(err: OSError) -> str:
     """One line for an ``OSError``: what failed and on which path(s)."""
-    what = _OS_ERRORS.get(err.errno or -1) or err.strerror or str(err) or type(err).__name__
+    if err.errno is None:  # raised with a message of ours (e.g. FileNotFoundError("no archive at ..."))
+        return " ".join(str(err).split()) or type(err).__name__
+    what = _OS_ERRORS.get(err.errno) or err.strerror or str(err) or type(err).__name__
     paths = [p for p in (err.filename, err.filename2) if p is not None]
     return f"{what}: {' -> '.join(str(p) for p in paths)}" if paths else f"{what} ({err})"
 

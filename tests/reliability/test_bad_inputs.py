@@ -68,7 +68,8 @@ UNKNOWN_FLAG = [pytest.param(name, id=f"{name}-unknown-flag") for name in COMMAN
 @pytest.mark.parametrize("name", UNKNOWN_FLAG)
 def test_unknown_flag_is_one_line_naming_it(name: str) -> None:
     required = {"bench": ["sim"], "info": ["x"], "recover": ["x"], "export": ["x"], "report": ["x"], "view": ["x"],
-                "ingest": ["x", "--run", "x"], "learn": ["--archive", "x"], "eval-dynamics": ["--archive", "x"]}
+                "ingest": ["x", "--run", "x"], "learn": ["--archive", "x"], "eval-dynamics": ["--archive", "x"],
+                "convert-expert": ["x"]}
     args = [name, *required.get(name, []), "--no-such-flag", "1"]
     done = _run(args)
     lines = done.stderr.strip().splitlines()
