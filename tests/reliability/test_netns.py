@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -164,8 +166,9 @@ def test_outage_longer_than_the_cache_is_reported_exactly(procs: Procs, hosts: H
     hosts.link(up=False)
     time.sleep(4.0)
     hosts.link(up=True)
-    for proc in collectors:
-        assert proc.wait(120) == 0, proc.stderr
+    for proc in collectors:  # what no recorder confirmed went to the collector's spool: exit 3
+        assert proc.wait(120) == 3, proc.stderr
+        assert proc.last_json()["spooled"] > 0 and "loco ingest" in proc.stderr
     time.sleep(4.0)  # replay attempts for the gaps (they cannot succeed: the cache is 4 batches)
     recorder.send(signal.SIGTERM)
     assert recorder.wait(30) == 0, recorder.stderr
@@ -182,4 +185,10 @@ def test_outage_longer_than_the_cache_is_reported_exactly(procs: Procs, hosts: H
         assert reported == absent and account.missing == len(absent), (proc.name, account.gaps, absent[:20])
         total_missing += len(absent)
     assert total_missing > 0, "the outage was shorter than the cache window: nothing to report"
-    print("netns long cut missing", total_missing)
+    # the spools hold what the outage cost: merged, the run is complete (promise 24)
+    spools = [str(procs.tmp / p) for proc in collectors for p in proc.last_json()["spool"]]
+    merged = subprocess.run([sys.executable, "-m", "pipeline.cli", "ingest", *spools, "--run", str(run_dir)],
+                            capture_output=True, text=True, timeout=120, env=procs.env, cwd=procs.tmp)
+    assert merged.returncode == 0, merged.stderr
+    figures = _check_zero_loss(collectors, run_dir)
+    print("netns long cut missing", total_missing, "then ingested:", figures)
