@@ -503,12 +503,12 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}; train with `loco learn {cfg.archive} --all`")
     found = discover(cfg.checkpoints, cfg.variants)
     chosen = main_checkpoints(found, cfg.seeds)
+    if not chosen and not cfg.sample_efficiency:  # nothing at all: the one error line, no warnings before it
+        raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     for v in cfg.variants:  # requested but absent: one line each, never a silent skip
         if not any(cv == v for cv, _ in chosen):
             print(f"loco eval-dynamics: warning: no full-data {v} checkpoint under {cfg.checkpoints}; {v} skipped "
                   f"(train it with `loco learn {cfg.archive} --variant {v}`)", file=sys.stderr, flush=True)
-    if not chosen and not cfg.sample_efficiency:
-        raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
     ds = OfflineDataset.from_archive(cfg.archive, DatasetConfig(val_fraction=split_cfg.get("val_fraction", 0.1),
                                                                test_fraction=split_cfg.get("test_fraction", 0.1)),

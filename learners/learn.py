@@ -38,7 +38,7 @@ from learners.registry import LEARN_VARIANTS, LearnVariant
 from learners.store import save_checkpoint
 from learners.train import TrainConfig, Trainer, make_task
 from pipeline.archive.select import CollectorSelection
-from pipeline.cliutil import entry_point, parse
+from pipeline.cliutil import entry_point, parse, writable_dir
 from pipeline.errors import UserError
 from pipeline.runfolder import rewrite_deprecated, sub
 
@@ -275,6 +275,7 @@ def run(cfg: LearnConfig) -> list[Path]:
         raise FileNotFoundError(f"no run folder or archive at {cfg.archive}")
     if cfg.checkpoints is None:
         cfg = replace(cfg, checkpoints=sub(cfg.archive, "checkpoints"))
+    writable_dir(cfg.checkpoints)  # an unwritable checkpoint root fails now, not after training
     check_device(cfg.device)
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:
         raise UserError("--steps, --dreamer-steps, --batch-size and --eval-every must be >= 1")

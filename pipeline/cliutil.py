@@ -199,6 +199,23 @@ def entry_point(prog: str) -> Callable[[Callable[[list[str]], int]], Callable[[l
     return wrap
 
 
+def writable_dir(path: Path | str) -> Path:
+    """Check that directory ``path`` exists or can be created, and that files can be made in it,
+    without creating anything; raises ``OSError`` (not a directory, read-only file system, permission
+    denied) so a command fails before its work, not after, and leaves nothing behind."""
+    path = Path(path)
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(probe))
+    if os.statvfs(probe).f_flag & os.ST_RDONLY:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(probe))
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(probe))
+    return path
+
+
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.partial")
 

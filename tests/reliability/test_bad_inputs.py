@@ -68,7 +68,7 @@ UNKNOWN_FLAG = [pytest.param(name, id=f"{name}-unknown-flag") for name in COMMAN
 @pytest.mark.parametrize("name", UNKNOWN_FLAG)
 def test_unknown_flag_is_one_line_naming_it(name: str) -> None:
     required = {"bench": ["sim"], "info": ["x"], "recover": ["x"], "export": ["x"], "report": ["x"], "view": ["x"],
-                "ingest": ["x", "--run", "x"], "learn": ["--archive", "x"], "eval-dynamics": ["--archive", "x"],
+                "ingest": ["x", "--run", "x"], "learn": ["x"], "eval-dynamics": ["x"], "replay": ["x"],
                 "convert-expert": ["x"]}
     args = [name, *required.get(name, []), "--no-such-flag", "1"]
     done = _run(args)
@@ -93,11 +93,11 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     ("export-bucket-0", ["export", "{good}", "--out", "{root}/e0", "--episode-bucket-size", "0"], 2, "{root}/e0"),
     ("train-expert-envs-0", ["train-expert", "--envs", "0"], 2, None),
     ("eval-expert-episodes-0", ["eval-expert", "--episodes", "0"], 2, None),
-    ("learn-steps-0", ["learn", "--archive", "{good}", "--variant", "bnn", "--steps", "0",
+    ("learn-steps-0", ["learn", "{good}", "--variant", "bnn", "--steps", "0",
                        "--checkpoints", "{root}/ck0"], 2, "{root}/ck0"),
-    ("learn-batch-size-negative", ["learn", "--archive", "{good}", "--variant", "bnn", "--batch-size", "-1",
+    ("learn-batch-size-negative", ["learn", "{good}", "--variant", "bnn", "--batch-size", "-1",
                                    "--checkpoints", "{root}/ck1"], 2, "{root}/ck1"),
-    ("eval-dynamics-max-transitions-0", ["eval-dynamics", "--archive", "{good}", "--max-transitions", "0"], 2, None),
+    ("eval-dynamics-max-transitions-0", ["eval-dynamics", "{good}", "--max-transitions", "0"], 2, None),
     ("plan-seconds-0", ["plan", "--variant", "oracle", "--seconds", "0"], 2, None),
     ("view-max-episodes-negative", ["view", "{good}", "--max-episodes", "-1", "--save", "{root}/v0.rrd"], 2,
      "{root}/v0.rrd"),
@@ -118,11 +118,13 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     ("report-empty-dir", ["report", "{root}/adir", "--out", "{root}/rep1"], 2, "{root}/rep1"),
     ("view-random-mcap", ["view", "{root}/random.mcap", "--save", "{root}/v1.rrd"], 2, "{root}/v1.rrd"),
     ("view-empty-mcap", ["view", "{root}/empty.mcap", "--save", "{root}/v2.rrd"], 2, "{root}/v2.rrd"),
-    ("learn-random-mcap", ["learn", "--archive", "{root}/random.mcap", "--variant", "bnn", "--steps", "1",
+    ("learn-random-mcap", ["learn", "{root}/random.mcap", "--variant", "bnn", "--steps", "1",
                            "--checkpoints", "{root}/ck2"], 2, "{root}/ck2"),
-    ("eval-dynamics-junk-run", ["eval-dynamics", "--archive", "{root}/junk", "--checkpoints", "{root}/adir"], 2,
+    ("eval-dynamics-junk-run", ["eval-dynamics", "{root}/junk", "--checkpoints", "{root}/adir"], 2,
      None),
     ("ingest-random-spool", ["ingest", "{root}/random.mcap", "--run", "{good}"], 2, None),
+    ("replay-random-mcap", ["replay", "{root}/random.mcap"], 2, None),
+    ("replay-junk-run", ["replay", "{root}/junk"], 2, None),
     # a file where a directory is expected, and the reverse
     ("record-out-is-a-file", ["record", "--out", "{root}/afile"], 2, None),
     ("launch-out-is-a-file", ["launch", "--out", "{root}/afile", "--transitions", "10"], 2, None),
@@ -133,7 +135,7 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     ("recover-output-is-a-dir", ["recover", "{seg}", "-o", "{root}/adir"], 2, None),
     ("view-save-is-a-dir", ["view", "{good}", "--save", "{root}/adir"], 2, None),
     ("view-save-under-a-file", ["view", "{good}", "--save", "{root}/afile/v.rrd"], 2, None),
-    ("learn-checkpoints-is-a-file", ["learn", "--archive", "{good}", "--variant", "bnn", "--steps", "1",
+    ("learn-checkpoints-is-a-file", ["learn", "{good}", "--variant", "bnn", "--steps", "1",
                                      "--eval-every", "1", "--checkpoints", "{root}/afile", "--no-progress"], 2, None),
     ("ingest-run-is-a-file", ["ingest", "{seg}", "--run", "{root}/afile"], 2, None),
     # read-only output directory
@@ -143,7 +145,7 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     ("export-out-read-only", ["export", "{good}", "--out", "{ro}/pq"], 2, "{ro}/pq"),
     ("report-out-read-only", ["report", "{good}", "--out", "{ro}/rep"], 2, "{ro}/rep"),
     ("view-save-read-only", ["view", "{good}", "--save", "{ro}/v.rrd"], 2, "{ro}/v.rrd"),
-    ("learn-checkpoints-read-only", ["learn", "--archive", "{good}", "--variant", "bnn", "--steps", "1",
+    ("learn-checkpoints-read-only", ["learn", "{good}", "--variant", "bnn", "--steps", "1",
                                      "--eval-every", "1", "--checkpoints", "{ro}/ck", "--no-progress"], 2, None),
     # full disk
     ("recover-disk-full", ["recover", "{seg}", "-o", "{full}/r.mcap", "--chunk-size", "1000000"], 2, "{full}/r.mcap"),

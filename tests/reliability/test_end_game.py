@@ -3,7 +3,7 @@ real MCAP.
 
 * A hostile peer: a schema-valid batch of another layout under a new collector id, a forged far-future
   seq on a real collector's key and an oversized payload are all quarantined (the oversized one by
-  reference), the real collector is still confirmed, and ``loco learn --archive`` trains on the run.
+  reference), the real collector is still confirmed, and ``loco learn RUN`` trains on the run.
 * The recorder's end game: the recorder is SIGKILLed, the collectors finish unconfirmed and spool
   (exit 3); a recorder restarted after they left exits within ``--lost-grace-s`` + a few seconds and
   names them as lost; ``loco ingest`` of the spools leaves every (collector, seq) exactly once on disk
@@ -132,7 +132,7 @@ def test_hostile_batches_are_quarantined_the_collector_is_acked_and_learn_trains
     oversized = next(q for r, q in reasons.items() if r.startswith("oversized payload"))
     assert oversized.payload == b"" and hashlib.sha256(huge).hexdigest() in oversized.reason  # by reference
     assert str(20 * 2**20) in oversized.reason
-    learned = _loco("learn", "--archive", str(out / run), "--variant", "bnn", "--steps", "3", "--eval-every", "1",
+    learned = _loco("learn", str(out / run), "--variant", "bnn", "--steps", "3", "--eval-every", "1",
                     "--checkpoints", str(tmp_path / "ck"), "--no-progress")
     assert learned.returncode == 0, learned.stderr[-3000:]
     assert any((tmp_path / "ck" / "bnn").iterdir())
@@ -213,7 +213,7 @@ def test_collectors_flag_leaves_a_collector_of_another_layout_out(tmp_path: Path
     now = time.time_ns()
     writer.write_batch("evil", 0, foreign, now, now)
     writer.close()
-    args = ("learn", "--archive", str(run), "--variant", "bnn", "--steps", "2", "--eval-every", "1",
+    args = ("learn", str(run), "--variant", "bnn", "--steps", "2", "--eval-every", "1",
             "--checkpoints", str(tmp_path / "ck"), "--no-progress")
     mixed = _loco(*args)
     assert mixed.returncode == 2 and "width" in mixed.stderr and len(mixed.stderr.strip().splitlines()) == 1
