@@ -105,9 +105,9 @@ def test_bad_input_is_one_line_exit_2(archive: Path, tmp_path: Path, capsys, arg
 
 
 def test_variant_is_a_choice_list_as_in_plan(archive: Path, tmp_path: Path, capsys) -> None:
-    with pytest.raises(SystemExit) as exit_info:
-        main(_args(archive, tmp_path, "--variant", "nope"))
-    assert exit_info.value.code == 2 and "invalid choice 'nope'" in capsys.readouterr().err
+    assert main(_args(archive, tmp_path, "--variant", "nope")) == 2  # one line, not tyro's box
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "invalid choice 'nope'" in err[0] and "--variant" in err[0]
 
 
 def test_old_archive_flag_still_works_with_a_warning(tmp_path: Path, capsys) -> None:
