@@ -156,7 +156,8 @@ def test_killed_recorder_spools_then_restart_and_ingest_leave_every_seq_exactly_
         return manifest is not None and all(
             cid in manifest.collectors and manifest.collectors[cid].received >= 5 for cid in spools)
 
-    wait_for(both_recording, 60, "both collectors' first batches on disk")
+    wait_for(both_recording, 60, "both collectors' first batches in the manifest")
+    time.sleep(1.0)  # > --flush-s 0.3: what the manifest counts is in a flushed chunk on disk
     first.send(signal.SIGKILL)
     first.wait(10)
     done = {}
