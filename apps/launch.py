@@ -32,6 +32,7 @@ from pipeline.bus import free_port, tcp_endpoint
 from pipeline.cliutil import entry_point, last_json_line, parse
 from pipeline.errors import UserError
 from pipeline.provenance import packages_root
+from pipeline.sim.config import PushKind
 from schemas import ID_PATTERN, RunManifest, SchemaError
 
 
@@ -63,6 +64,12 @@ class LaunchConfig:
     """Collector i uses seed + i."""
     episode_s: float | None = None
     """Episode length before truncation (s of sim time), passed to every collector (default: theirs)."""
+    push: PushKind = "none"
+    """Pushes in every collector's env: ``force`` impulses or ``kick`` base-velocity changes."""
+    push_interval_s: float = 4.0
+    """Mean time between pushes (s), with ``--push``."""
+    command_scale: float = 1.0
+    """Multiplies the collectors' command ranges (> 1: beyond the expert's range)."""
     port: int = 0
     """Router port on 127.0.0.1 (0: a free one)."""
     compression: Literal["zstd", "lz4", "none"] = "lz4"
@@ -212,6 +219,10 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
             args += ["--checkpoint", str(cfg.checkpoint)]
         if cfg.episode_s is not None:
             args += ["--episode-s", str(cfg.episode_s)]
+        if cfg.push != "none":
+            args += ["--push", cfg.push, "--push-interval-s", str(cfg.push_interval_s)]
+        if cfg.command_scale != 1.0:
+            args += ["--command-scale", str(cfg.command_scale)]
         if cfg.transitions is not None:
             args += ["--transitions", str(cfg.transitions)]
         if cfg.seconds is not None:

@@ -38,6 +38,7 @@ from collectors.publisher import CollectorBus, PublishConfig
 from pipeline.bus import BusConfig, open_session
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.sim.config import PushKind
 from schemas import ID_PATTERN
 
 
@@ -67,6 +68,13 @@ class CollectConfig:
     """Seeds the env, the random policy and the noise."""
     episode_s: float = 20.0
     """Episode length before truncation (s of sim time)."""
+    push: PushKind = "none"
+    """Pushes while collecting: ``force`` impulses on the trunk or ``kick`` base-velocity changes,
+    at random times (so random gait phases); ``none`` disables them."""
+    push_interval_s: float = 4.0
+    """Mean time between pushes (s), with ``--push``."""
+    command_scale: float = 1.0
+    """Multiplies the command ranges (vx, vy, wz): > 1 covers commands beyond the expert's range."""
     heartbeat_s: float = 1.0
     """Period of heartbeat events (s)."""
     linger_s: float = 2.0
@@ -107,23 +115,35 @@ def _check(cfg: CollectConfig) -> None:
         raise UserError("--transitions must be >= 1")
     if cfg.seconds is not None and cfg.seconds <= 0:
         raise UserError("--seconds must be > 0")
+    if cfg.push_interval_s <= 0 or cfg.command_scale <= 0:
+        raise UserError("--push-interval-s and --command-scale must be > 0")
     if cfg.linger_s < 0 or cfg.heartbeat_s <= 0:
         raise UserError("--linger-s must be >= 0 and --heartbeat-s > 0")
     if cfg.publish.cache_depth < 1 or cfg.publish.queue_size < 1:
         raise UserError("--cache-depth and --queue-size must be >= 1")
 
 
+def collector_env_config(cfg: CollectConfig, obs: Any = None) -> Any:
+    """The collector's env config: ``--envs``, seed, episode length, pushes, command ranges, ``obs``."""
+    from pipeline.sim.config import CommandConfig, EnvConfig, RandomizationConfig, with_pushes
+
+    c = CommandConfig()
+    s = cfg.command_scale
+    commands = CommandConfig(vx=(c.vx[0] * s, c.vx[1] * s), vy=(c.vy[0] * s, c.vy[1] * s),
+                             wz=(c.wz[0] * s, c.wz[1] * s))
+    kw: dict[str, Any] = {} if obs is None else {"obs": obs}
+    return EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s, commands=commands,
+                     randomization=with_pushes(RandomizationConfig(), cfg.push, cfg.push_interval_s), **kw)
+
+
 def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]:
     """Run the collector until done; returns the summary that ``main`` prints."""
-    from pipeline.sim.config import EnvConfig
     from pipeline.sim.env import Go1BatchEnv
 
     _check(cfg)
     stop = stop or _StopFlag()
     policy = load_policy(cfg.policy, cfg.checkpoint, cfg.envs, cfg.noise, cfg.seed)
-    env_cfg = EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s)
-    if policy.info.obs_config is not None:
-        env_cfg = EnvConfig(num_envs=cfg.envs, seed=cfg.seed, episode_s=cfg.episode_s, obs=policy.info.obs_config)
+    env_cfg = collector_env_config(cfg, policy.info.obs_config)
     env = Go1BatchEnv(env_cfg)
     reward_terms = tuple(env.reward_terms)
     batcher = Batcher(cfg.envs, cfg.batch, env.obs_dim, len(reward_terms))

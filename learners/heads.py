@@ -8,8 +8,11 @@
   position error ``q_cmd - q`` and the joint velocity at t, t-1, t-2 (6 numbers), MLP [32, 32]
   softsign -> torque; trained on the logged mean torque of the step.
 * :class:`DreamerHeads`: cloned policy ``pi_theta`` (obs -> expert's noiseless ``policy_action``),
-  reward model ``r_theta`` (canonical state + action + command -> reward) and value ``V_theta``
-  (canonical state + command -> discounted return, gamma 0.99).
+  reward model ``r_theta(s_t, a_t) -> r_{t+1}`` (canonical state + action + command, and with
+  ``context`` the previous action and the gait clock -> the reward of the step) and value
+  ``V_theta`` (canonical state + command (+ context) -> discounted return, gamma 0.99). The context
+  is read from the observation (:func:`obs_context`): the expert is a phase-clocked residual policy
+  and the action-rate / barrier terms of the reward depend on the previous action.
 
 Value targets (:func:`discounted_returns`): truncation-aware Monte Carlo per trajectory. A terminated
 episode's return ends with its last reward; at a *non-terminal* end (time-limit truncation, a gap, or
@@ -31,6 +34,7 @@ import torch
 from torch import Tensor, nn
 
 from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import PREV_ACTION_SLICE
 
 N_Q = 18
 N_J = 12
@@ -38,6 +42,26 @@ N_J = 12
 OBSERVABLE_Q_INDEX: tuple[int, ...] = (2, 3, 4, *range(6, 18))
 #: State features of the reward / value heads: canonical q without x, y, yaw (15) and qd (18).
 STATE_FEATURES = len(OBSERVABLE_Q_INDEX) + N_Q
+#: Observation columns of the previous action (after joints 12, joint velocities 12, gravity 3).
+PREV_ACTION_COLUMNS = PREV_ACTION_SLICE
+#: Context features of the reward / value heads: previous action (12) and the clock's sin, cos (2).
+CONTEXT_FEATURES = N_J + 2
+
+
+def obs_has_phase(n_obs: int) -> bool:
+    """Whether an observation of width ``n_obs`` ends with the gait clock (sin, cos): the base is 42
+    columns, the velocity extras 3 each, the clock 2."""
+    return n_obs >= 44 and (n_obs - 42) % 3 == 2
+
+
+def obs_context(obs: Tensor) -> tuple[Tensor, Tensor]:
+    """The previous action (B, 12) and the gait clock in [0, 1) (B,) of observations (B, n_obs);
+    the clock is 0 when the observation has none."""
+    prev = obs[..., PREV_ACTION_COLUMNS]
+    if not obs_has_phase(obs.shape[-1]):
+        return prev, obs.new_zeros(obs.shape[:-1])
+    phase = torch.remainder(torch.atan2(obs[..., -2], obs[..., -1]) / (2 * torch.pi), 1.0)
+    return prev, phase
 
 
 def _mlp(d_in: int, hidden: tuple[int, ...], d_out: int, activation: str) -> nn.Sequential:
@@ -245,14 +269,21 @@ class DreamerConfig:
     """Discount of the value targets."""
     refresh_every: int = 200
     """Iterations between refreshes of the bootstrap values at non-terminal trajectory ends."""
+    context: bool = False
+    """Reward and value heads also see the previous action and the gait clock (``loco learn``
+    trains with it; False reads checkpoints trained before it existed)."""
 
 
 class DreamerHeads(nn.Module):
     """``pi_theta``, ``r_theta`` and ``V_theta`` in one module (one checkpoint).
 
     * :meth:`policy` obs (B, n_obs) -> action (B, 12)
-    * :meth:`reward` q, qd (B, 18) canonical, action (B, 12), command (B, 3) -> (B,)
-    * :meth:`value` q, qd (B, 18) canonical, command (B, 3) -> (B,)
+    * :meth:`reward` q, qd (B, 18) canonical *start* state of the step, action (B, 12), command
+      (B, 3), prev_action (B, 12), phase (B,) -> the step's reward (B,)
+    * :meth:`value` q, qd (B, 18) canonical, command (B, 3), prev_action (B, 12), phase (B,) -> (B,)
+
+    ``prev_action`` and ``phase`` are the action applied before the state and the gait clock at it;
+    needed with ``cfg.context``, ignored without.
     """
 
     kind = "dreamer"
@@ -268,31 +299,47 @@ class DreamerHeads(nn.Module):
         self.register_buffer("value_scale", torch.ones(()))
         self.register_buffer("value_mean", torch.zeros(()))
         self.policy_net = _mlp(cfg.n_obs, cfg.hidden, cfg.n_act, cfg.activation)
-        self.reward_net = _mlp(STATE_FEATURES + cfg.n_act + 3, cfg.hidden, 1, cfg.activation)
-        self.value_net = _mlp(STATE_FEATURES + 3, cfg.hidden, 1, cfg.activation)
+        ctx = CONTEXT_FEATURES if cfg.context else 0
+        self.reward_net = _mlp(STATE_FEATURES + cfg.n_act + 3 + ctx, cfg.hidden, 1, cfg.activation)
+        self.value_net = _mlp(STATE_FEATURES + 3 + ctx, cfg.hidden, 1, cfg.activation)
 
     # raw (normalised) outputs
     def _policy_n(self, obs: Tensor) -> Tensor:
         return self.policy_net(self.obs_norm(obs))
 
-    def _reward_n(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
-        x = torch.cat([self.state_norm(state_features(q, qd)), self.act_norm(action), command], -1)
+    def _context(self, prev_action: Tensor | None, phase: Tensor | None) -> list[Tensor]:
+        if not self.cfg.context:
+            return []
+        if prev_action is None or phase is None:
+            raise ValueError("these dreamer heads were trained with context: pass prev_action and phase")
+        angle = 2 * torch.pi * phase[..., None]
+        return [self.act_norm(prev_action), angle.sin(), angle.cos()]
+
+    def _reward_n(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor, prev_action: Tensor | None = None,
+                  phase: Tensor | None = None) -> Tensor:
+        x = torch.cat([self.state_norm(state_features(q, qd)), self.act_norm(action), command,
+                       *self._context(prev_action, phase)], -1)
         return self.reward_net(x).squeeze(-1)
 
-    def _value_n(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
-        return self.value_net(torch.cat([self.state_norm(state_features(q, qd)), command], -1)).squeeze(-1)
+    def _value_n(self, q: Tensor, qd: Tensor, command: Tensor, prev_action: Tensor | None = None,
+                 phase: Tensor | None = None) -> Tensor:
+        x = torch.cat([self.state_norm(state_features(q, qd)), command, *self._context(prev_action, phase)], -1)
+        return self.value_net(x).squeeze(-1)
 
     def policy(self, obs: Tensor) -> Tensor:
         """Cloned expert action, obs (B, n_obs) -> (B, 12)."""
         return self.act_norm.inverse(self._policy_n(obs))
 
-    def reward(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
-        """Predicted reward of taking ``action`` in canonical state (q, qd) under ``command``. (B,)."""
-        return self._reward_n(q, qd, action, command) * self.reward_scale + self.reward_mean
+    def reward(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor, prev_action: Tensor | None = None,
+               phase: Tensor | None = None) -> Tensor:
+        """Predicted reward of taking ``action`` in canonical state (q, qd) (the step's *start*, as
+        trained: ``r_θ(s_t, a_t) -> r_{t+1}``) under ``command``. (B,)."""
+        return self._reward_n(q, qd, action, command, prev_action, phase) * self.reward_scale + self.reward_mean
 
-    def value(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
+    def value(self, q: Tensor, qd: Tensor, command: Tensor, prev_action: Tensor | None = None,
+              phase: Tensor | None = None) -> Tensor:
         """Predicted discounted return from canonical state (q, qd) under ``command``. (B,)."""
-        return self._value_n(q, qd, command) * self.value_scale + self.value_mean
+        return self._value_n(q, qd, command, prev_action, phase) * self.value_scale + self.value_mean
 
     def forward(self, obs: Tensor) -> Tensor:
         """Alias of :meth:`policy`."""
@@ -301,13 +348,15 @@ class DreamerHeads(nn.Module):
     def losses(self, obs: Tensor, q: Tensor, qd: Tensor, action: Tensor, command: Tensor,
                policy_target: Tensor, reward: Tensor, value_target: Tensor) -> dict[str, Tensor]:
         """Normalised MSE of each head: ``policy``, ``reward``, ``value`` (scalars); shapes as in
-        the methods above, reward / value_target (B,)."""
+        the methods above, reward / value_target (B,). (q, qd) is the step's start state and ``obs``
+        its observation (the context, previous action and clock, is read from it)."""
+        prev, phase = obs_context(obs)
+        r_n = self._reward_n(q, qd, action, command, prev, phase)
+        v_n = self._value_n(q, qd, command, prev, phase)
         return {
             "policy": (self._policy_n(obs) - self.act_norm(policy_target)).square().mean(),
-            "reward": (self._reward_n(q, qd, action, command) - (reward - self.reward_mean) / self.reward_scale)
-            .square().mean(),
-            "value": (self._value_n(q, qd, command) - (value_target - self.value_mean) / self.value_scale)
-            .square().mean(),
+            "reward": (r_n - (reward - self.reward_mean) / self.reward_scale).square().mean(),
+            "value": (v_n - (value_target - self.value_mean) / self.value_scale).square().mean(),
         }
 
     def set_normalization(self, stats: dict[str, Tensor], value_target: Tensor | None = None) -> None:
@@ -360,7 +409,10 @@ def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamm
 
 
 __all__ = [
+    "CONTEXT_FEATURES",
+    "HEAD_KINDS",
     "OBSERVABLE_Q_INDEX",
+    "PREV_ACTION_COLUMNS",
     "ActuatorConfig",
     "ActuatorNet",
     "DreamerConfig",
@@ -370,5 +422,7 @@ __all__ = [
     "discounted_returns",
     "history_features",
     "joint_targets",
+    "obs_context",
+    "obs_has_phase",
     "state_features",
 ]

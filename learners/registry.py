@@ -91,6 +91,8 @@ def default_config(variant: str, hidden: int = 256) -> Any:
         return config_class(variant)(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX)
     if variant == "actuator":
         return config_class(variant)()
+    if variant == "dreamer":  # r_θ and V_θ see the previous action and the gait clock (issue 15)
+        return config_class(variant)(hidden=h, context=True)
     return config_class(variant)(hidden=h)
 
 

@@ -38,6 +38,7 @@ from learners.heads import (
     StateEstimator,
     discounted_returns,
     history_features,
+    obs_context,
 )
 from learners.registry import (
     DYNAMICS_VARIANTS,
@@ -233,7 +234,7 @@ class DreamerTask(Task):
     def __init__(self, ds: OfflineDataset, model_cfg: DreamerConfig | None = None, hidden: int = 256) -> None:
         from dataclasses import replace
 
-        cfg = model_cfg or DreamerConfig(hidden=(hidden, hidden))
+        cfg = model_cfg or DreamerConfig(hidden=(hidden, hidden), context=True)
         self.model_cfg = replace(cfg, n_obs=ds.obs_dim)
         self.model = DreamerHeads(self.model_cfg)
         self.ds = ds
@@ -262,8 +263,9 @@ class DreamerTask(Task):
         rows = torch.nonzero(last).squeeze(1)
         dev = next(model.parameters()).device
         q, qd = split_state(td["next", "state"][rows].to(dev))
+        prev, phase = obs_context(td["next", "observation"][rows].to(dev))  # the successor's context
         boot = torch.zeros(len(ep))
-        boot[rows] = model.value(q, qd, td["command"][rows].to(dev)).float().cpu()
+        boot[rows] = model.value(q, qd, td["command"][rows].to(dev), prev, phase).float().cpu()
         self.bootstrap = boot
         self._returns()
 

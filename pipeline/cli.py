@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval-dynamics": ("learners.eval_dynamics:main", "evaluate dynamics variants on held-out episodes"),
     "serve-checkpoints": ("learners.store:serve_main", "serve checkpoints over a Zenoh queryable"),
     "plan": ("planners.service:main", "closed-loop MPPI planner service with Rerun traces"),
+    "eval-push": ("planners.push_eval:main", "survival after sideways kicks / command jumps, per controller"),
     "report": ("apps.report:main", "write report.md and figures for a run"),
     "view": ("pipeline.view:main", "turn MCAP recordings into a Rerun recording"),
 }

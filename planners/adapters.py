@@ -22,6 +22,7 @@ from torch import Tensor
 from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import COMMAND_SLICE
 from pipeline.sim.policies import trot_targets
+from planners.components import StepBatch
 
 
 def _prefix(obs: Tensor, n_obs: int, who: str) -> Tensor:
@@ -31,23 +32,23 @@ def _prefix(obs: Tensor, n_obs: int, who: str) -> Tensor:
 
 
 class DreamerReward:
-    """r_θ(q, qd, action, command) -> (S,)."""
+    """r_θ called as trained: on the step's *start* state, r_θ(s_k, a_k, prev_action, phase) -> (S,)."""
 
     def __init__(self, heads: Any) -> None:
         self.heads = heads
 
-    def __call__(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
-        return self.heads.reward(q, qd, action, command)
+    def __call__(self, step: StepBatch) -> Tensor:
+        return self.heads.reward(step.q, step.qd, step.action, step.command, step.prev_action, step.phase)
 
 
 class DreamerValue:
-    """V_θ(q, qd, command) -> (S,)."""
+    """V_θ(q, qd, command, prev_action, phase) -> (S,)."""
 
     def __init__(self, heads: Any) -> None:
         self.heads = heads
 
-    def __call__(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
-        return self.heads.value(q, qd, command)
+    def __call__(self, q: Tensor, qd: Tensor, command: Tensor, prev_action: Tensor, phase: Tensor) -> Tensor:
+        return self.heads.value(q, qd, command, prev_action, phase)
 
 
 class DreamerPolicy:

@@ -32,6 +32,7 @@ from planners.controller import Controller, obs_config_for
 from planners.loading import LocalSource, load_components
 from planners.mppi import MPPIConfig
 from planners.service import hz_stats
+from planners.world import Bootstrap
 
 BenchVariant = Literal[DynamicsVariant, "oracle"]
 
@@ -42,7 +43,7 @@ class PlannerBenchConfig:
 
     variants: tuple[BenchVariant, ...] = DYNAMICS_VARIANTS
     """Dynamics variants to time (``oracle`` = MuJoCo as the model)."""
-    presets: tuple[Literal["default", "realtime", "oracle", "test"], ...] = ("realtime", "default")
+    presets: tuple[Literal["default", "realtime", "oracle", "oracle_fast", "test"], ...] = ("realtime", "default")
     """MPPI presets to time."""
     steps: int = 50
     """Timed control steps per (variant, preset) for presets faster than 0.05 s per plan."""
@@ -54,6 +55,10 @@ class PlannerBenchConfig:
     """Use trained checkpoints from here where they exist."""
     threads: int = 1
     """torch threads."""
+    bootstrap: Bootstrap = "value"
+    """Terminal value of the learned world (``value``, ``policy``, ``policy_value``)."""
+    bootstrap_steps: int = 0
+    """π_θ steps of the bootstrap."""
     seed: int = 0
 
 
@@ -66,7 +71,8 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
     steps = cfg.steps if sample_steps <= 2000 else cfg.slow_steps
     env = Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed, obs=obs_config_for(comps),
                                 commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
-    ctrl = Controller(variant, comps, mppi, env, privileged=True)
+    boot = {} if variant == "oracle" else {"bootstrap": cfg.bootstrap, "bootstrap_steps": cfg.bootstrap_steps}
+    ctrl = Controller(variant, comps, mppi, env, privileged=True, **boot)  # type: ignore[arg-type]
     env.reset()
     cmd = np.array([0.5, 0.0, 0.0])
     times: list[float] = []
@@ -100,6 +106,7 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         "iterations": mppi.iterations,
         "policy_trajectories": mppi.policy_trajectories,
         "falls": falls,
+        "bootstrap": f"{cfg.bootstrap}:{cfg.bootstrap_steps}",
         "threads": torch.get_num_threads(),
         "wall_s": time.perf_counter() - t_start,
         "cpu": platform.processor() or platform.machine(),

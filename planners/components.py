@@ -4,8 +4,8 @@ The planner never imports a colleague's class directly: it talks to
 
 * :class:`DynamicsStep`  ``step(q, qd, u) -> (q_next, qd_next)``  (``learners.models.DynamicsModel``)
 * :class:`Actuator`      ``(pos_err_hist, vel_hist) -> torque``     (the actuator network)
-* :class:`RewardFn`      ``(q, qd, action, command) -> reward``      (the dreamer's r_θ)
-* :class:`ValueFn`       ``(q, qd, command) -> value``               (the dreamer's V_θ)
+* :class:`RewardFn`      ``(StepBatch) -> reward``                    (the dreamer's r_θ, or the env's terms)
+* :class:`ValueFn`       ``(q, qd, command, prev_action, phase) -> value`` (the dreamer's V_θ)
 * :class:`PolicyFn`      ``(obs) -> action``                         (dreamer π_θ or the PPO expert)
 * :class:`Estimator`     ``(obs) -> (q, qd)`` canonical state        (E_θ)
 
@@ -51,19 +51,44 @@ class Actuator(Protocol):
         ...
 
 
-class RewardFn(Protocol):
-    """Reward of reaching state (q, qd) with ``action`` under ``command``."""
+@dataclass
+class StepBatch:
+    """One control step of S candidates: everything a reward may depend on.
 
-    def __call__(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
-        """q, qd: (S, 18) canonical; action: (S, 12); command: (S, 3) -> reward (S,)."""
+    Attributes:
+        q, qd: Shape (S, 18), canonical state at the step's start.
+        action: Shape (S, 12), the action of the step.
+        command: Shape (S, 3).
+        prev_action: Shape (S, 12), the action of the step before.
+        phase: Shape (S,), gait clock at the step's start.
+        q_next, qd_next: Shape (S, 18), the state the step led to.
+    """
+
+    q: Tensor
+    qd: Tensor
+    action: Tensor
+    command: Tensor
+    prev_action: Tensor
+    phase: Tensor
+    q_next: Tensor
+    qd_next: Tensor
+
+
+class RewardFn(Protocol):
+    """Reward of one step (the env computes its reward on the successor state; the dreamer's r_θ
+    was trained on the start state: each reads what it needs from the :class:`StepBatch`)."""
+
+    def __call__(self, step: StepBatch) -> Tensor:
+        """-> reward (S,)."""
         ...
 
 
 class ValueFn(Protocol):
     """Terminal value of a state under a command."""
 
-    def __call__(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
-        """q, qd: (S, 18) canonical; command: (S, 3) -> value (S,)."""
+    def __call__(self, q: Tensor, qd: Tensor, command: Tensor, prev_action: Tensor, phase: Tensor) -> Tensor:
+        """q, qd: (S, 18) canonical; command: (S, 3); prev_action: (S, 12), the action that led to
+        the state; phase: (S,) gait clock at it -> value (S,)."""
         ...
 
 
@@ -189,8 +214,12 @@ class TrackingReward:
     scales: RewardScales = field(default_factory=RewardScales)
     ctrl_dt: float = 0.02
 
-    def __call__(self, q: Tensor, qd: Tensor, action: Tensor, command: Tensor) -> Tensor:
-        """q, qd: (S, 18); action: (S, 12); command: (S, 3) -> reward (S,)."""
+    def __call__(self, step: StepBatch) -> Tensor:
+        """The terms on the step's successor state (as the env computes them) -> reward (S,)."""
+        return self.of_state(step.q_next, step.qd_next, step.command)
+
+    def of_state(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
+        """q, qd: (S, 18) reached state; command: (S, 3) -> reward (S,)."""
         s = self.scales
         v_body, omega, gravity = body_velocities(q, qd)
         lin_err = ((command[:, :2] - v_body[:, :2]) ** 2).sum(1)
@@ -207,7 +236,7 @@ class TrackingReward:
 class ZeroValue:
     """V ≡ 0: the horizon's return alone (used when no learned V_θ is loaded)."""
 
-    def __call__(self, q: Tensor, qd: Tensor, command: Tensor) -> Tensor:
+    def __call__(self, q: Tensor, qd: Tensor, command: Tensor, prev_action: Tensor, phase: Tensor) -> Tensor:
         return q.new_zeros(q.shape[0])
 
 
@@ -221,7 +250,12 @@ def noisy_policy_actions(
     return (a + noise).clamp(*bounds)
 
 
+def tilt_of(q: Tensor) -> Tensor:
+    """Angle (rad) between the trunk's z axis and the world's, from roll and pitch. (..., 18) -> (...)."""
+    return torch.arccos((q[..., 3].cos() * q[..., 4].cos()).clamp(-1.0, 1.0))
+
+
 def fallen(q: Tensor, max_tilt: float = 1.0, min_height: float = 0.12) -> Tensor:
-    """The env's fall test on canonical states: tilt > ``max_tilt`` or height < ``min_height``. (S,) bool."""
-    tilt = torch.arccos((q[:, 3].cos() * q[:, 4].cos()).clamp(-1.0, 1.0))
-    return (tilt > max_tilt) | (q[:, 2] < min_height)
+    """The env's fall test on predicted canonical states, without the trunk contact a learned model
+    cannot predict: tilt > ``max_tilt`` or height < ``min_height``. (S,) bool."""
+    return (tilt_of(q) > max_tilt) | (q[:, 2] < min_height)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from pipeline.sim import go1_constants as go1
-from pipeline.sim.config import ObsConfig
+from pipeline.sim.config import ObsConfig, RewardScales
 from pipeline.sim.env import Go1BatchEnv
 from pipeline.sim.frames import canonicalize as canonical_transitions
 from planners.adapters import (
@@ -27,11 +27,11 @@ from planners.adapters import (
     ExpertAdapter,
     TrotPolicy,
 )
-from planners.components import ObsLayout, PolicyFn
+from planners.components import ObsLayout, PolicyFn, TrackingReward
 from planners.loading import DYNAMICS, Components
 from planners.mppi import MPPI, MPPIConfig, PlanResult
 from planners.oracle import MujocoWorld, OracleRoot
-from planners.world import HISTORY, LearnedWorld, Root
+from planners.world import HISTORY, Bootstrap, LearnedWorld, Root
 
 _EXTRAS_BY_PREFERENCE: tuple[dict[str, bool], ...] = (
     {}, {"base_ang_vel": True}, {"gait_phase": True}, {"base_ang_vel": True, "gait_phase": True},
@@ -60,6 +60,19 @@ def obs_config_for(comps: Components) -> ObsConfig:
     if widths:
         return obs_config_of_width(max(widths))
     return ObsConfig(gait_phase=True)
+
+
+def expert_reward_scales(comps: Components) -> RewardScales:
+    """The reward scales the loaded expert was trained with (from its manifest), else the expert
+    task's defaults (``learners.ppo.config.expert_rewards``: tracking 2.0 / 1.0, σ 0.15)."""
+    from learners.ppo.config import expert_rewards
+
+    manifest = getattr(comps.expert, "manifest", None)
+    rewards = getattr(manifest, "config", {}).get("rewards") if manifest is not None else None
+    if not isinstance(rewards, dict):
+        return expert_rewards()
+    names = set(RewardScales.__dataclass_fields__)
+    return RewardScales(**{k: v for k, v in rewards.items() if k in names})
 
 
 def warm_policy(comps: Components) -> tuple[PolicyFn, str]:
@@ -108,10 +121,11 @@ class Controller:
         mppi: planner config (ignored for the expert).
         env: the environment (its ``obs`` config must be :func:`obs_config_for`).
         privileged: plan from the true state instead of the estimator's.
+        bootstrap, bootstrap_steps: the learned world's terminal value (:class:`LearnedWorld`).
     """
 
     def __init__(self, variant: str, comps: Components, mppi: MPPIConfig, env: Go1BatchEnv,
-                 privileged: bool = False) -> None:
+                 privileged: bool = False, bootstrap: Bootstrap = "value", bootstrap_steps: int = 0) -> None:
         self.variant, self.comps, self.env = variant, comps, env
         self.layout = ObsLayout(env.cfg.obs, env.ctrl_dt)
         self.policy, self.policy_name = warm_policy(comps)
@@ -129,9 +143,16 @@ class Controller:
                 policy=self.policy,
                 input_kind="com_context" if variant == "lnn_com" else "torque",
                 layout=self.layout,
+                bootstrap=bootstrap,
+                bootstrap_steps=bootstrap_steps,
+                gamma=mppi.gamma,
             )
         elif variant == "oracle":
-            self.world = MujocoWorld(env.models[0], env.substeps, policy=self.policy, layout=self.layout)
+            self.world = MujocoWorld(
+                env.models[0], env.substeps, policy=self.policy, layout=self.layout,
+                reward=TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
+                max_tilt=env.cfg.max_tilt, min_height=env.cfg.min_height,
+            )
         elif variant not in ("expert", "policy"):
             raise ValueError(f"unknown variant {variant!r}")
         if self.world is not None:

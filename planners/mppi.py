@@ -1,18 +1,23 @@
-"""PIP-Loco-style MPPI over a world model, batched in torch.
+"""MPPI over a world model (PIP-Loco / VIP-Loco structure, DIAL-MPC weighting), batched in torch.
 
 Maximises ``Σ_{k<H} γ^k r_k + γ^H V(s_H)`` over action sequences ``a_{0:H}``:
 
-1. the mean starts from the previous plan shifted by one step (the last action repeated), or
-   zeros; the std from ``init_std``;
-2. ``policy_trajectories`` (P) rollouts of the world's policy (its actions along the *predicted*
-   trajectory, plus ``policy_noise`` Gaussian noise) are evaluated once and join every
-   iteration's candidates;
-3. each of the ``iterations``: ``samples − P`` Gaussian sequences around the mean (the first one
-   is the mean itself), clipped to the action bounds, are rolled out; the ``elites`` best of all
-   candidates get scores ``exp(τ (R − max R))``; the score-weighted elite mean/std are blended
-   into the running ones (``smoothing`` = weight of the new statistics) and the std is clipped
-   to ``[min_std, max_std]``;
-4. the first action of the final mean is applied; the mean is kept for the next call's warm start.
+1. ``policy_trajectories`` (P) closed-loop rollouts of the world's policy π (row 0 noiseless, the
+   others with ``policy_noise``) are evaluated once and stay candidates in every iteration;
+2. the sampling mean starts at π's noiseless rollout (``center="policy"``) or at the previous plan
+   shifted by one step (``center="plan"``, PIP-Loco / TD-MPC2); the std is ``init_std``
+   (``std_source="fixed"``) or the spread of the P policy rollouts per step and joint
+   (``std_source="policy"``, VIP-Loco), clipped to ``[min_std, max_std]``;
+3. each of the ``iterations``: ``samples − P`` sequences mean + std·ε (ε white per step, or
+   linear between ``knots`` spline knots), the first one the mean itself (and, with
+   ``center="policy"``, the shifted previous plan in the first iteration), clipped to the action
+   bounds, are rolled out; the ``elites`` best of all candidates get the *scale-free* scores
+   ``exp((R − max R) / (τ · std(R_elite)))`` (DIAL-MPC normalises the same way), so τ means the
+   same whatever the reward's units; the score-weighted elite mean/std update the sampling
+   distribution (``smoothing`` = weight of the new statistics, within one plan only);
+4. the applied action is the first of ``output``: ``best``, the best candidate seen (mjpc);
+   ``sample``, an elite drawn by score (TD-MPC2); ``mean``, the last score-weighted elite mean.
+   No previous mean dilutes it. The chosen sequence is kept for the next call's warm start.
 
 Tensors are named ``(samples, horizon, action)``. The world is anything with the :class:`World`
 methods (:class:`planners.world.LearnedWorld` over the dreamer, :class:`planners.oracle.MujocoWorld`).
@@ -28,12 +33,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-Preset = Literal["default", "realtime", "oracle", "test"]
+Preset = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
 
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """MPPI hyper-parameters (defaults: PIP-Loco / VIP-Loco, see REFERENCES.md)."""
+    """MPPI hyper-parameters (defaults: PIP-Loco / VIP-Loco sizes, see REFERENCES.md and README "Planner")."""
 
     horizon: int = 8
     """Planning horizon H (control steps)."""
@@ -44,29 +49,39 @@ class MPPIConfig:
     elites: int = 100
     """Best candidates (K) that update the mean and std."""
     policy_trajectories: int = 20
-    """Warm-start rollouts of the policy (P); 0 disables them."""
+    """Closed-loop rollouts of the policy (P); 0 disables them."""
     policy_noise: float = 0.1
-    """Std of the Gaussian noise added to the policy's actions in its rollouts."""
+    """Std of the Gaussian noise added to the policy's actions in its rollouts (action units)."""
     gamma: float = 0.99
     """Discount of the rewards; the terminal value is weighted γ^H."""
-    temperature: float = 0.1
-    """τ in the elite scores ``exp(τ (R − max R))``."""
+    temperature: float = 0.5
+    """τ in the scale-free elite scores ``exp((R − max R) / (τ · std(R_elite)))``: small τ selects
+    the best, large τ averages the elites uniformly; independent of the returns' scale."""
     smoothing: float = 0.9
-    """Weight of the new elite statistics: ``mean ← s·elite_mean + (1 − s)·mean`` (same for std)."""
+    """Weight of the new elite statistics between iterations: ``mean ← s·elite_mean + (1 − s)·mean``
+    (same for std). Applies within one plan; the output is never blended with an old plan."""
     init_std: float = 1.0
-    """Std of the sampling distribution at the start of each plan."""
+    """Std of the sampling distribution at the start of each plan (``std_source="fixed"``)."""
+    std_source: Literal["fixed", "policy"] = "fixed"
+    """``fixed``: ``init_std``; ``policy``: the std of the P policy rollouts' actions per step and
+    joint (the policy's own spread, as VIP-Loco); falls back to ``init_std`` without P ≥ 2 rollouts."""
+    knots: int = 0
+    """Spline knots of the sampling noise over the horizon (linear interpolation; 0: white noise per
+    step). Fewer knots give smoother, lower-dimensional perturbations (mjpc, DIAL-MPC)."""
     min_std: float = 0.005
     max_std: float = 2.0
     action_low: float = -4.0
     """Lower bound of every action component (env action units: 0.25 rad each)."""
     action_high: float = 4.0
     warm_start: bool = True
-    """Start from the previous plan shifted by one step (else from zeros)."""
+    """Keep the chosen sequence, shifted by one step, as the next plan's warm start (else zeros)."""
     center: Literal["plan", "policy"] = "plan"
     """Centre of the first iteration's Gaussian: ``plan``, the warm mean (shifted previous plan, as
-    PIP-Loco and TD-MPC2 do); ``policy``, the actions of the noiseless policy rollout (policy-guided
-    sampling: the planner refines π_θ locally and the shifted plan joins as one fixed candidate).
-    Needs ``policy_trajectories >= 1``."""
+    PIP-Loco and TD-MPC2 do); ``policy``, the actions of the noiseless policy rollout (the planner
+    refines π locally; the shifted plan joins as one candidate). Needs ``policy_trajectories >= 1``."""
+    output: Literal["best", "sample", "mean"] = "best"
+    """Which sequence's first action is applied: ``best`` candidate, a score-``sample``d elite, or the
+    final elite ``mean``."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -78,6 +93,10 @@ class MPPIConfig:
             raise ValueError(f"elites must be in [1, samples], got {self.elites}")
         if not 0.0 < self.smoothing <= 1.0:
             raise ValueError("smoothing must be in (0, 1]")
+        if self.temperature <= 0:
+            raise ValueError(f"temperature must be > 0, got {self.temperature}")
+        if self.knots < 0 or self.knots == 1:
+            raise ValueError(f"knots must be 0 (white noise) or >= 2, got {self.knots}")
         if self.center == "policy" and self.policy_trajectories < 1:
             raise ValueError("center='policy' needs policy_trajectories >= 1")
         if self.action_low >= self.action_high or self.min_std > self.max_std:
@@ -92,21 +111,44 @@ class MPPIConfig:
 
 
 PRESETS: dict[str, MPPIConfig] = {
-    # the published settings, sampling around the policy's rollout (around the shifted plan the
-    # robot falls within a second over every learned model here; README "Planner")
-    "default": MPPIConfig(center="policy"),
-    # ≥ 50 Hz median over lnn_fd on 2 shared CPU cores (measured by `loco bench planner`):
-    # short horizon, few samples, one iteration, sampling around the policy's rollout (around the
-    # shifted plan, every learned model and even MuJoCo itself fall within 1-3 s at this horizon;
-    # README "Planner").
+    # PIP-Loco / VIP-Loco sizes (H 8, 500 samples, 6 iterations, 100 elites, 20 policy rollouts,
+    # γ 0.99); departures, each measured (README "Planner"): centred on π's rollout with π's spread
+    # instead of the shifted plan with std 1; scale-free τ 0.5 instead of exp(0.1 (R − max R)); the
+    # best candidate is applied instead of the smoothed mean.
+    "default": MPPIConfig(center="policy", std_source="policy"),
+    # fits ≥ 30 Hz on 2 shared CPU cores (`loco bench planner`): TD-MPC2's horizon 3, one iteration.
     "realtime": MPPIConfig(
-        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, init_std=0.1, temperature=0.5,
-        center="policy",
+        horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, center="policy",
+        std_source="policy",
     ),
     # MuJoCo as the model: physics is the cost, so fewer samples than `default`.
-    "oracle": MPPIConfig(horizon=8, samples=64, iterations=2, elites=16, policy_trajectories=8),
-    "test": MPPIConfig(horizon=4, samples=32, iterations=2, elites=8, policy_trajectories=4),
+    "oracle": MPPIConfig(horizon=8, samples=64, iterations=2, elites=16, policy_trajectories=8, center="policy",
+                         std_source="policy"),
+    # the oracle at evaluation scale (`loco eval-push`): a quarter of `oracle`'s physics per plan.
+    "oracle_fast": MPPIConfig(horizon=6, samples=24, iterations=1, elites=8, policy_trajectories=8, center="policy",
+                              std_source="policy"),
+    "test": MPPIConfig(horizon=4, samples=32, iterations=2, elites=8, policy_trajectories=4, output="mean"),
 }
+
+
+def elite_scores(returns: Tensor, temperature: float) -> Tensor:
+    """Scale-free softmax scores of elite returns (K,), best first or not: ``exp((R − max R) /
+    (τ · std(R)))`` normalised to sum 1. Equal returns give equal scores. (K,) -> (K,)."""
+    spread = returns.std(unbiased=False) if returns.numel() > 1 else returns.new_zeros(())
+    z = (returns - returns.max()) / (temperature * spread.clamp_min(1e-12))
+    w = torch.exp(z)
+    return w / w.sum()
+
+
+def knot_matrix(horizon: int, knots: int) -> Tensor:
+    """Linear interpolation from ``knots`` values to ``horizon`` steps: Shape (horizon, knots)."""
+    t = torch.linspace(0.0, knots - 1.0, horizon)
+    lo = t.floor().clamp(max=knots - 2).long()
+    frac = t - lo
+    m = torch.zeros(horizon, knots)
+    m[torch.arange(horizon), lo] = 1.0 - frac
+    m[torch.arange(horizon), lo + 1] = frac
+    return m
 
 
 @dataclass
@@ -167,10 +209,10 @@ class PlanResult:
 
     Attributes:
         action: Shape (A,), the action to apply now (numpy float64).
-        mean: Shape (H, A), the final plan.
+        mean: Shape (H, A), the chosen sequence (``output``), whose first action is applied.
         std: Shape (H, A), the final sampling std.
         best_return: highest discounted return seen.
-        mean_return: discounted return of the final plan (``nan`` unless traced).
+        mean_return: discounted return of the chosen sequence (``nan`` unless traced).
         plan_xyz: optional Shape (H + 1, 3), predicted base path of the final plan (traced only).
         sample_xyz: optional Shape (k, H + 1, 3), base paths of some candidates (traced only).
         predicted: optional Shape (H, D), predicted states along the final plan (traced only).
@@ -212,6 +254,7 @@ class MPPI:
         self.action_dim = int(world.action_dim)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self._prev_mean: Tensor | None = None
+        self._knots = knot_matrix(cfg.horizon, cfg.knots) if cfg.knots else torch.zeros(0)
 
     def reset(self) -> None:
         """Forget the previous plan (new episode)."""
@@ -235,52 +278,54 @@ class MPPI:
     def _clip(self, actions: Tensor) -> Tensor:
         return actions.clamp(self.cfg.action_low, self.cfg.action_high)
 
+    def _noise(self, n: int) -> Tensor:
+        """Standard sampling noise (n, H, A): white per step, or linear between ``knots`` knots."""
+        cfg = self.cfg
+        if cfg.knots == 0:
+            return torch.randn(n, cfg.horizon, self.action_dim, generator=self.generator)
+        knots = torch.randn(n, cfg.knots, self.action_dim, generator=self.generator)
+        return torch.einsum("hk,nka->nha", self._knots, knots)
+
     @torch.inference_mode()
     def plan(self, root: Any, trace: bool = False, trace_samples: int = 16) -> PlanResult:
         """Plan from ``root`` and return the first action (and, if ``trace``, paths for display)."""
         cfg, world = self.cfg, self.world
         h, a_dim = cfg.horizon, self.action_dim
         mean = warm = self._clip(self.warm_mean)
-        std = torch.full((h, a_dim), cfg.init_std).clamp(cfg.min_std, cfg.max_std)
+        std = torch.full((h, a_dim), cfg.init_std)
 
         pool_actions: list[Tensor] = []
         pool_returns: list[Tensor] = []
         pool_xyz: list[Tensor] = []
         n_pi = cfg.policy_trajectories
-        n_random = cfg.samples - n_pi
+        n_random = cfg.samples
         bounds = (cfg.action_low, cfg.action_high)
-        combined = n_pi > 0 and hasattr(world, "rollout_with_policy") and cfg.center == "plan"
-        if n_pi > 0 and not combined:
+        centred = False
+        if n_pi > 0:
             pi = world.policy_rollout(root, n_pi, h, cfg.policy_noise, self.generator, bounds)
-            if pi is None:
-                n_random = cfg.samples
-            else:
+            if pi is not None:
+                n_random -= n_pi
                 self._add(pi, pool_actions, pool_returns, pool_xyz)
                 if cfg.center == "policy":  # sample around π's noiseless rollout (row 0)
-                    mean = self._clip(pi.actions[0])
-        best = torch.tensor(-float("inf"))
+                    mean, centred = self._clip(pi.actions[0]), True
+                if cfg.std_source == "policy" and n_pi >= 2:
+                    std = pi.actions.std(0)  # π's own spread per step and joint
+        std = std.clamp(cfg.min_std, cfg.max_std)
+        best_r = torch.tensor(-float("inf"))
+        best_a = mean
         last: Rollout | None = None
+        elite_a = mean[None]
+        score = torch.ones(1)
+        final_mean = mean
         for it in range(cfg.iterations):
-            noise = torch.randn(n_random, h, a_dim, generator=self.generator)
-            if n_random:
-                noise[0] = 0.0  # the current mean is always a candidate
-            actions = self._clip(mean + std * noise)
-            if it == 0 and n_random and cfg.center == "policy":
-                actions[0] = warm  # the shifted previous plan stays a candidate
             parts_a, parts_r = list(pool_actions), list(pool_returns)
-            if it == 0 and combined:
-                both = world.rollout_with_policy(  # type: ignore[attr-defined]
-                    root, actions, n_pi, cfg.policy_noise, self.generator, bounds
-                )
-                if both is None:  # no policy after all: the random samples alone
-                    last = world.rollout(root, actions)
-                else:
-                    self._add(both.rows(slice(0, n_pi)), pool_actions, pool_returns, pool_xyz)
-                    last = both.rows(slice(n_pi, None))
-                    parts_a, parts_r = list(pool_actions), list(pool_returns)
-            elif n_random:
+            if n_random:
+                noise = self._noise(n_random)
+                noise[0] = 0.0  # the current mean is always a candidate
+                actions = self._clip(mean + std * noise)
+                if it == 0 and centred:
+                    actions[0] = warm  # the mean is π's rollout, already a candidate: the shifted plan instead
                 last = world.rollout(root, actions)
-            if last is not None and n_random:
                 parts_a.append(last.actions)
                 parts_r.append(discounted_returns(last.rewards, last.terminal_value, cfg.gamma))
             cand_a, cand_r = torch.cat(parts_a, 0), torch.cat(parts_r, 0)
@@ -288,18 +333,25 @@ class MPPI:
             k = min(cfg.elites, cand_r.shape[0])
             elite_r, idx = torch.topk(cand_r, k)
             elite_a = cand_a[idx]  # (K, H, A)
-            best = torch.maximum(best, elite_r[0])
-            score = torch.exp(cfg.temperature * (elite_r - elite_r[0]))
-            score = score / score.sum()
-            new_mean = torch.einsum("k,kha->ha", score, elite_a)
-            new_std = torch.einsum("k,kha->ha", score, (elite_a - new_mean) ** 2).sqrt()
+            if elite_r[0] > best_r:
+                best_r, best_a = elite_r[0], elite_a[0]
+            score = elite_scores(elite_r, cfg.temperature)
+            final_mean = torch.einsum("k,kha->ha", score, elite_a)
+            new_std = torch.einsum("k,kha->ha", score, (elite_a - final_mean) ** 2).sqrt()
             s = cfg.smoothing
-            mean = self._clip(s * new_mean + (1 - s) * mean)
+            mean = self._clip(s * final_mean + (1 - s) * mean)
             std = (s * new_std + (1 - s) * std).clamp(cfg.min_std, cfg.max_std)
-        self._prev_mean = mean.clone()
-        result = PlanResult(action=mean[0].double().numpy().copy(), mean=mean, std=std, best_return=float(best))
+        if cfg.output == "best":
+            chosen = best_a
+        elif cfg.output == "sample":
+            chosen = elite_a[int(torch.multinomial(score, 1, generator=self.generator))]
+        else:
+            chosen = self._clip(final_mean)
+        chosen = chosen.clone()
+        self._prev_mean = chosen
+        result = PlanResult(action=chosen[0].double().numpy().copy(), mean=chosen, std=std, best_return=float(best_r))
         if trace:
-            final = world.rollout(root, mean[None])
+            final = world.rollout(root, chosen[None])
             result.mean_return = float(discounted_returns(final.rewards, final.terminal_value, cfg.gamma)[0])
             if final.base_xyz is not None:
                 result.plan_xyz = final.base_xyz[0].double().numpy()

@@ -2,8 +2,11 @@
 
 Candidates are simulated with ``mujoco.rollout`` from the *true* current physics state (full
 physics state vector), holding each action's joint targets for the env's ``substeps`` physics
-steps. The reward is :class:`planners.components.TrackingReward` (the env's state terms) on the
-simulated states, with the same fall penalty as the learned world; there is no terminal value.
+steps. The reward is :class:`planners.components.TrackingReward` (the env's state terms; the
+controller passes the expert's training scales) on the simulated states, with the same fall penalty
+as the learned world; there is no terminal value. A candidate falls by the env's own test
+(:func:`pipeline.sim.env.fall_mask`: the trunk touch sensor, which ``mujoco.rollout`` returns, tilt
+and height).
 Predicted paths are returned in the heading frame of the planning instant, like the learned world.
 """
 
@@ -18,9 +21,20 @@ from mujoco import rollout as mj_rollout
 from torch import Tensor
 
 from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import EnvConfig
+from pipeline.sim.env import fall_mask
 from pipeline.sim.frames import heading_origin, to_heading_frame
+from pipeline.sim.scene import trunk_touch_address
 from pipeline.sim.state import mujoco_to_generalized
-from planners.components import ObsLayout, PolicyFn, RewardFn, TrackingReward, fallen, noisy_policy_actions
+from planners.components import (
+    ObsLayout,
+    PolicyFn,
+    RewardFn,
+    StepBatch,
+    TrackingReward,
+    noisy_policy_actions,
+    tilt_of,
+)
 from planners.mppi import Rollout
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -68,6 +82,7 @@ class MujocoWorld:
         layout: observation layout of the policy.
         nthread: threads of ``mujoco.rollout`` (1 keeps to one core).
         termination_penalty: reward added once when a candidate falls.
+        max_tilt, min_height: the env's fall thresholds (``EnvConfig``).
     """
 
     action_dim = go1.NUM_JOINTS
@@ -81,8 +96,12 @@ class MujocoWorld:
         layout: ObsLayout | None = None,
         nthread: int = 1,
         termination_penalty: float = -0.2,
+        max_tilt: float = EnvConfig.max_tilt,
+        min_height: float = EnvConfig.min_height,
     ) -> None:
         self.layout = layout = layout if layout is not None else ObsLayout()
+        self.max_tilt, self.min_height = max_tilt, min_height
+        self._touch = trunk_touch_address(model)
         self.model = model
         self.substeps = substeps
         self.reward: RewardFn = reward if reward is not None else TrackingReward(ctrl_dt=layout.ctrl_dt)
@@ -104,11 +123,14 @@ class MujocoWorld:
         a = np.clip(actions, -go1.ACTION_CLIP, go1.ACTION_CLIP)
         return np.clip(go1.NOMINAL_JOINTS + go1.ACTION_SCALE * a, go1.JOINT_LOWER, go1.JOINT_UPPER)
 
-    def _simulate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """states (S, nstate), actions (S, H, 12) -> states after each control step (S, H, nstate)."""
+    def _simulate(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """states (S, nstate), actions (S, H, 12) -> (states after each control step (S, H, nstate),
+        the largest trunk contact force of each control step (S, H), as the env measures it)."""
+        s, h = actions.shape[:2]
         control = np.repeat(self._targets(actions), self.substeps, axis=1)  # (S, H*substeps, 12)
-        out, _ = self.runner.rollout(self.model, self.datas, states, control)
-        return out[:, self.substeps - 1 :: self.substeps]
+        out, sensors = self.runner.rollout(self.model, self.datas, states, control)
+        trunk = sensors[:, :, self._touch].reshape(s, h, self.substeps).max(-1)
+        return out[:, self.substeps - 1 :: self.substeps], trunk
 
     def _canonical(self, root: OracleRoot, states: np.ndarray) -> tuple[Tensor, Tensor]:
         """Full physics states (..., nstate) -> canonical (q, qd) tensors (..., 18) of the root's frame."""
@@ -119,15 +141,26 @@ class MujocoWorld:
         q, qd, _ = to_heading_frame(q, qd, heading_origin(q0))
         return torch.as_tensor(q, dtype=torch.float32), torch.as_tensor(qd, dtype=torch.float32)
 
-    def _score(self, root: OracleRoot, actions: np.ndarray, states: np.ndarray) -> Rollout:
-        """Rewards of simulated states (S, H, nstate) after ``actions`` (S, H, 12)."""
+    def _score(self, root: OracleRoot, actions: np.ndarray, states: np.ndarray, trunk: np.ndarray) -> Rollout:
+        """Rewards of simulated states (S, H, nstate) after ``actions`` (S, H, 12), trunk forces (S, H)."""
         s, h, _ = actions.shape
         q, qd = self._canonical(root, states)  # (S, H, 18)
-        q0, _ = self._canonical(root, root.state[None])
+        q0, qd0 = self._canonical(root, root.state[None])
         a = torch.as_tensor(actions, dtype=torch.float32)
         command = torch.as_tensor(root.command, dtype=torch.float32).expand(s * h, 3)
-        r = self.reward(q.reshape(s * h, 18), qd.reshape(s * h, 18), a.reshape(s * h, 12), command).reshape(s, h)
-        down = fallen(q.reshape(s * h, 18)).reshape(s, h)
+        q_start = torch.cat([q0.expand(s, 18)[:, None], q[:, :-1]], 1)
+        qd_start = torch.cat([qd0.expand(s, 18)[:, None], qd[:, :-1]], 1)
+        prev0 = torch.as_tensor(root.prev_action, dtype=torch.float32).expand(s, 12)[:, None]
+        prev = torch.cat([prev0, a[:, :-1]], 1)
+        period = self.layout.obs.gait_period_s
+        phase = torch.remainder(root.phase + torch.arange(h, dtype=torch.float32) * self.layout.ctrl_dt / period, 1.0)
+        flat = (s * h, 18)
+        step = StepBatch(q=q_start.reshape(flat), qd=qd_start.reshape(flat), action=a.reshape(s * h, 12),
+                         command=command, prev_action=prev.reshape(s * h, 12), phase=phase.expand(s, h).reshape(-1),
+                         q_next=q.reshape(flat), qd_next=qd.reshape(flat))
+        r = self.reward(step).reshape(s, h)
+        down = torch.as_tensor(fall_mask(trunk, tilt_of(q).numpy(), q[..., 2].numpy(), self.max_tilt,
+                                         self.min_height))
         first = down & (torch.cumsum(down.int(), 1) == 1)
         alive_before = torch.cumsum(down.int(), 1) - down.int() == 0
         rewards = torch.where(alive_before & ~down, r, torch.zeros_like(r)) + self.termination_penalty * first
@@ -147,7 +180,7 @@ class MujocoWorld:
         """Simulate ``actions`` (S, H, 12) from the true state."""
         acts = actions.double().numpy()
         states = np.repeat(root.state[None], acts.shape[0], axis=0)
-        return self._score(root, acts, self._simulate(states, acts))
+        return self._score(root, acts, *self._simulate(states, acts))
 
     @torch.no_grad()
     def policy_rollout(
@@ -166,14 +199,16 @@ class MujocoWorld:
         prev = torch.as_tensor(root.prev_action, dtype=torch.float32).expand(num, 12)
         command = torch.as_tensor(root.command, dtype=torch.float32).expand(num, 3)
         phase = torch.full((num,), float(root.phase))
-        actions, out = [], []
+        actions, out, trunk = [], [], []
         for _ in range(horizon):
             q, qd = self._canonical(root, states)
             a = noisy_policy_actions(self.policy, self.layout.build(q, qd, prev, command, phase), noise_std,
                                      generator, bounds)
-            states = self._simulate(states, a.double().numpy()[:, None])[:, 0]
+            nxt, force = self._simulate(states, a.double().numpy()[:, None])
+            states = nxt[:, 0]
             actions.append(a)
             out.append(states)
+            trunk.append(force[:, 0])
             prev, phase = a, self.layout.advance_phase(phase)
         acts = torch.stack(actions, 1).double().numpy()
-        return self._score(root, acts, np.stack(out, 1))
+        return self._score(root, acts, np.stack(out, 1), np.stack(trunk, 1))

@@ -34,16 +34,17 @@ from learners.store import read_manifest
 from pipeline.bus import BusConfig, open_session
 from pipeline.cliutil import emit, entry_point, parse
 from pipeline.errors import UserError
-from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
+from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig, PushKind, RandomizationConfig, with_pushes
 from pipeline.sim.env import Go1BatchEnv
 from pipeline.sim.frames import to_heading_frame
 from planners.controller import Controller, StepInfo, obs_config_for
 from planners.loading import Components, LocalSource, Source, ZenohSource, load_components
 from planners.mppi import MPPIConfig
 from planners.rerun_trace import PlanTrace
+from planners.world import Bootstrap
 
 Variant = PlanVariant
-PresetName = Literal["default", "realtime", "oracle", "test"]
+PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
 
 DEFAULT_SCHEDULE: tuple[tuple[float, float, float], ...] = ((0.5, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.3, 0.0))
 
@@ -86,6 +87,16 @@ class PlanConfig:
     """Directory for the JSON evaluation records."""
     seed: int = 0
     """Seed of the env (initial yaw, joint noise) and of the planner's noise."""
+    bootstrap: Bootstrap = "value"
+    """Terminal value of the learned world: ``value`` V_θ, ``policy`` the reward of a π_θ rollout
+    in the model, ``policy_value`` both."""
+    bootstrap_steps: int = 0
+    """π_θ steps of the bootstrap (``policy`` / ``policy_value``)."""
+    push: PushKind = "none"
+    """Random pushes during the episodes: ``force`` impulses or ``kick`` base-velocity changes
+    (for a fixed kick schedule and survival rates use ``loco eval-push``)."""
+    push_interval_s: float = 4.0
+    """Mean time between pushes (s), with ``--push``."""
     threads: int = 1
     """torch threads (the machines are shared)."""
     allow_random: bool = False
@@ -141,9 +152,11 @@ class Evaluator:
 
     def _make(self) -> tuple[Go1BatchEnv, Controller]:
         env_cfg = EnvConfig(num_envs=1, seed=self.cfg.seed, episode_s=self.cfg.seconds,
-                            obs=obs_config_for(self.comps), commands=CommandConfig(resample_s=1e12, zero_prob=0.0))
+                            obs=obs_config_for(self.comps), commands=CommandConfig(resample_s=1e12, zero_prob=0.0),
+                            randomization=with_pushes(RandomizationConfig(), self.cfg.push, self.cfg.push_interval_s))
         env = Go1BatchEnv(env_cfg)
-        return env, Controller(self.variant, self.comps, self.mppi, env, privileged=self.cfg.privileged)
+        return env, Controller(self.variant, self.comps, self.mppi, env, privileged=self.cfg.privileged,
+                               bootstrap=self.cfg.bootstrap, bootstrap_steps=self.cfg.bootstrap_steps)
 
     def _maybe_follow(self) -> str | None:
         """Reload when the source's latest dynamics checkpoint is newer; returns an event text."""

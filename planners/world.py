@@ -7,8 +7,14 @@ One step of :meth:`LearnedWorld.rollout`, for S candidates at once::
     vel     = [joint_vel, past velocities]                    (S, history, 12)
     tau     = actuator(err, vel)                              learned actuator net (S, 12)
     u       = tau | a | [joints, joint_vel, tau]              per the model's input kind
-    q, qd   = dynamics.step(q, qd, u)
-    r       = reward(q, qd, a, command);  after a predicted fall: termination penalty once, then 0
+    q', qd' = dynamics.step(q, qd, u)
+    r       = reward(StepBatch(q, qd, a, command, prev_action, phase, q', qd'))
+              (r_θ reads the start state (q, qd), as it was trained; the closed-form tracking reward
+              the reached one); after a predicted fall: termination penalty once, then 0
+
+The terminal value (``bootstrap``) is V_θ(s_H) or, with ``policy``, the discounted reward of
+``bootstrap_steps`` more steps of π_θ inside the learned model (``policy_value``: plus γ^m V_θ at
+their end), which does not depend on V_θ being right off the expert's state distribution.
 
 The actuator history is part of the rollout state. For the reduced CoM model (``lnn_com``) the
 dynamics predict the torso only; the joints then follow their targets with a first-order lag
@@ -19,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -33,6 +39,7 @@ from planners.components import (
     ObsLayout,
     PolicyFn,
     RewardFn,
+    StepBatch,
     TrackingReward,
     ValueFn,
     ZeroValue,
@@ -43,6 +50,7 @@ from planners.components import (
 from planners.mppi import Rollout
 
 InputKind = Literal["torque", "action", "com_context"]
+Bootstrap = Literal["value", "policy", "policy_value"]
 
 HISTORY = 3
 """Actuator-net history length (steps t, t−1, t−2), as in walk-these-ways."""
@@ -133,6 +141,10 @@ class LearnedWorld:
         layout: observation layout for the policy.
         joint_lag_s: time constant of the joint lag used with the CoM model (s).
         termination_penalty: reward added once when a rollout is predicted to fall.
+        bootstrap: terminal value: ``value`` V_θ(s_H); ``policy`` the discounted reward of
+            ``bootstrap_steps`` steps of π_θ in the model; ``policy_value`` that plus γ^m V_θ.
+        bootstrap_steps: m, the π_θ steps after the horizon (``policy`` / ``policy_value``).
+        gamma: discount of the bootstrap's rewards (the planner's γ).
     """
 
     action_dim = go1.NUM_JOINTS
@@ -148,8 +160,18 @@ class LearnedWorld:
         layout: ObsLayout | None = None,
         joint_lag_s: float = 0.03,
         termination_penalty: float = -0.2,
+        bootstrap: Bootstrap = "value",
+        bootstrap_steps: int = 0,
+        gamma: float = 0.99,
     ) -> None:
         layout = layout if layout is not None else ObsLayout()
+        if bootstrap not in get_args(Bootstrap):
+            raise ValueError(f"bootstrap must be one of {get_args(Bootstrap)}, got {bootstrap!r}")
+        if bootstrap != "value" and (policy is None or bootstrap_steps < 1):
+            raise ValueError(f"bootstrap {bootstrap!r} needs a policy and bootstrap_steps >= 1")
+        self.bootstrap = bootstrap
+        self.bootstrap_steps = bootstrap_steps if bootstrap != "value" else 0
+        self.gamma = gamma
         self.dynamics = dynamics
         self.actuator: Actuator = actuator if actuator is not None else PDActuator()
         self.reward: RewardFn = reward if reward is not None else TrackingReward(ctrl_dt=layout.ctrl_dt)
@@ -189,7 +211,7 @@ class LearnedWorld:
     def _simulate(
         self, root: Root, num: int, horizon: int, act: Callable[[int, Callable[[int], Tensor]], Tensor]
     ) -> Rollout:
-        """Roll ``num`` copies of ``root`` forward.
+        """Roll ``num`` copies of ``root`` forward ``horizon`` steps (then the bootstrap's π_θ steps).
 
         ``act(k, obs_of) -> actions (S, 12)`` chooses step k's actions; ``obs_of(p)`` builds the
         policy observation (p, obs_dim) of the first ``p`` rows on demand.
@@ -205,13 +227,18 @@ class LearnedWorld:
         phase = root.phase.expand(num)
         alive = torch.ones(num, dtype=torch.bool)
         actions, rewards, xyz, states = [], [], [q[:, :3]], []
-        for k in range(horizon):
+        tail = torch.zeros(num)
+        for k in range(horizon + self.bootstrap_steps):
             def obs_of(
                 p: int, q: Tensor = q, qd: Tensor = qd, prev: Tensor = prev_action, ph: Tensor = phase
             ) -> Tensor:
                 return self.layout.build(q[:p], qd[:p], prev[:p], command[:p], ph[:p])
 
-            a = act(k, obs_of)
+            if k < horizon:
+                a = act(k, obs_of)
+            else:  # the bootstrap: π_θ, noiseless, in the model
+                assert self.policy is not None
+                a = self.policy(obs_of(num)).to(torch.float32).clamp(-go1.ACTION_CLIP, go1.ACTION_CLIP)
             joints, joint_vel = q[:, 6:], qd[:, 6:]
             target = torch.maximum(torch.minimum(self._nominal + go1.ACTION_SCALE * a, self._upper), self._lower)
             if err_past is None or vel_past is None:  # first step of an episode: repeat it
@@ -232,19 +259,27 @@ class LearnedWorld:
                 new_joints = joints + self.lag * (target - joints)
                 joint_vel = (new_joints - joints) / self.layout.ctrl_dt
                 joints = new_joints
-            q, qd = self._full_state(mq, mqd, joints, joint_vel)
-            r = self.reward(q, qd, a, command)
+            q_next, qd_next = self._full_state(mq, mqd, joints, joint_vel)
+            r = self.reward(StepBatch(q, qd, a, command, prev_action, phase, q_next, qd_next))
+            q, qd = q_next, qd_next
             fell = fallen(q) & alive
             r = torch.where(alive, r, torch.zeros_like(r)) + self.termination_penalty * fell
             alive = alive & ~fell
             err_past, vel_past = err[:, : HISTORY - 1], vel[:, : HISTORY - 1]
             prev_action = a
             phase = self.layout.advance_phase(phase)
-            actions.append(a)
-            rewards.append(r)
-            xyz.append(q[:, :3])
-            states.append(torch.cat([q, qd], 1))
-        value = torch.where(alive, self.value(q, qd, command), torch.zeros(num))
+            if k < horizon:
+                actions.append(a)
+                rewards.append(r)
+                xyz.append(q[:, :3])
+                states.append(torch.cat([q, qd], 1))
+            else:
+                tail = tail + self.gamma ** (k - horizon) * r
+        if self.bootstrap == "policy":
+            value = tail
+        else:
+            v = torch.where(alive, self.value(q, qd, command, prev_action, phase), torch.zeros(num))
+            value = tail + self.gamma**self.bootstrap_steps * v
         return Rollout(
             actions=torch.stack(actions, 1),
             rewards=torch.stack(rewards, 1),
@@ -280,24 +315,3 @@ class LearnedWorld:
             return None
         return self._simulate(root, num, horizon, lambda _k, obs_of: self._policy_actions(
             obs_of(num), noise_std, generator, bounds))
-
-    @torch.no_grad()
-    def rollout_with_policy(
-        self,
-        root: Root,
-        actions: Tensor,
-        num_policy: int,
-        noise_std: float,
-        generator: torch.Generator,
-        bounds: tuple[float, float] = (-go1.ACTION_CLIP, go1.ACTION_CLIP),
-    ) -> Rollout | None:
-        """:meth:`policy_rollout` (first ``num_policy`` rows) and :meth:`rollout` of ``actions``
-        (S, H, 12) (the other rows) in one batch: one model call per step instead of two."""
-        if self.policy is None:
-            return None
-        p = num_policy
-
-        def act(k: int, obs_of: Callable[[int], Tensor]) -> Tensor:
-            return torch.cat([self._policy_actions(obs_of(p), noise_std, generator, bounds), actions[:, k]], 0)
-
-        return self._simulate(root, p + actions.shape[0], actions.shape[1], act)

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from pipeline.cliutil import entry_point, parse
-from pipeline.sim.config import CommandConfig, EnvConfig, ObsConfig
+from pipeline.sim.config import CommandConfig, EnvConfig, ObsConfig, PushKind, RandomizationConfig, with_pushes
 from pipeline.sim.env import Go1BatchEnv
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -75,13 +75,17 @@ def run_episodes(
     seconds: float = 10.0,
     settle_s: float = 1.0,
     seed: int = 0,
+    push: PushKind = "none",
+    push_interval_s: float = 4.0,
 ) -> dict[str, np.ndarray]:
-    """Per-episode sums behind :func:`run_sweep`; every array has Shape (E,)."""
+    """Per-episode sums behind :func:`run_sweep` (``push``: random pushes of that kind every
+    ``push_interval_s`` on average); every array has Shape (E,)."""
     commands = np.asarray(commands, dtype=np.float64)
     e = len(commands)
     cfg = EnvConfig(
         num_envs=e, episode_s=seconds, seed=seed, obs=obs_cfg,
         commands=CommandConfig(resample_s=1e12, zero_prob=0.0),
+        randomization=with_pushes(RandomizationConfig(), push, push_interval_s),
     )
     env = Go1BatchEnv(cfg)
     obs = env.reset()
@@ -149,6 +153,10 @@ class EvalConfig:
     """Errors are measured from this time on (s)."""
     seed: int = 0
     """Seed of the command sweep and the env."""
+    push: PushKind = "none"
+    """Random pushes during the episodes: ``force`` impulses or ``kick`` base-velocity changes."""
+    push_interval_s: float = 4.0
+    """Mean time between pushes (s), with ``--push``."""
     record: bool = False
     """Write the measured metrics (prefixed ``eval_``) into the checkpoint's manifest."""
     table: bool = True
@@ -188,7 +196,8 @@ def main(argv: list[str]) -> int:
         record["residual"] = expert.residual
         record["samples"] = expert.manifest.samples
     start = time.perf_counter()
-    per = run_episodes(policy, obs_cfg, commands, cfg.seconds, cfg.settle_s, cfg.seed)
+    per = run_episodes(policy, obs_cfg, commands, cfg.seconds, cfg.settle_s, cfg.seed, cfg.push, cfg.push_interval_s)
+    record["push"] = cfg.push
     metrics = summarise(per)
     if cfg.table:
         print(_table(per), file=sys.stderr)
@@ -196,7 +205,7 @@ def main(argv: list[str]) -> int:
     record["seconds"] = cfg.seconds
     record["eval_wall_s"] = round(time.perf_counter() - start, 2)
     print(json.dumps(record), flush=True)
-    if cfg.record and cfg.policy == "expert":
+    if cfg.record and cfg.policy == "expert" and cfg.push == "none":
         from learners.store import update_metrics
 
         update_metrics(Path(record["checkpoint"]), {f"eval_{k}": v for k, v in metrics.items()})  # type: ignore[arg-type]

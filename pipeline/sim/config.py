@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
@@ -102,10 +103,32 @@ class RandomizationConfig:
     added_mass: tuple[float, float] | None = None
     """Mass added to the trunk (kg), e.g. (-0.5, 1.5)."""
     push_interval_s: float | None = None
-    """Mean time between pushes (s); None disables pushes."""
+    """Mean time between pushes (s); None disables pushes. Pushes start at random control steps,
+    so at random gait phases."""
+    push_kind: Literal["force", "kick"] = "force"
+    """``force``: a horizontal force on the trunk held for ``push_duration_s`` (an impulse of up
+    to ``push_force · push_duration_s``); ``kick``: an instantaneous change of the base's
+    horizontal velocity (legged_gym's ``push_robots``)."""
     push_force: float = 40.0
-    """Maximum horizontal push force on the trunk (N)."""
+    """Maximum horizontal push force on the trunk (N); each push draws uniform(0.3, 1) of it."""
     push_duration_s: float = 0.1
+    """Duration of a force push (s)."""
+    kick_speed: float = 1.0
+    """Maximum base-velocity kick (m/s); each kick draws uniform(0.3, 1) of it, in a random
+    horizontal direction."""
+
+
+PushKind = Literal["none", "force", "kick"]
+"""The ``--push`` option of the CLIs: no pushes, force impulses, or base-velocity kicks."""
+
+
+def with_pushes(rand: RandomizationConfig, kind: PushKind, interval_s: float = 4.0) -> RandomizationConfig:
+    """``rand`` with pushes of ``kind`` every ``interval_s`` on average (``none``: pushes off)."""
+    if kind == "none":
+        return replace(rand, push_interval_s=None)
+    if interval_s <= 0:
+        raise ValueError(f"push interval must be > 0 s, got {interval_s}")
+    return replace(rand, push_interval_s=interval_s, push_kind=kind)
 
 
 @dataclass(frozen=True)

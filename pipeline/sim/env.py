@@ -18,11 +18,28 @@ import numpy as np
 from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import EnvConfig
 from pipeline.sim.reward import TERM_NAMES, RewardInputs, compute_reward
-from pipeline.sim.scene import build_model
+from pipeline.sim.scene import build_model, trunk_touch_address
 
 PRIVILEGED_DIM = 3 + 3 + 12 + 4 + 1 + 3 + 12 + 1
 """Critic state: base lin vel (body), ang vel (body), foot forces, contact flags, friction,
 push force, actuator torques, base height."""
+
+
+TRUNK_CONTACT_N = 1.0
+"""Trunk contact force (N) above which an episode terminates."""
+
+
+def fall_mask(trunk_force: np.ndarray, tilt: np.ndarray, height: np.ndarray, max_tilt: float,
+              min_height: float) -> np.ndarray:
+    """The env's termination: trunk contact, tilt or height. Arrays of one shape -> bool of that shape.
+
+    Args:
+        trunk_force: normal force of the trunk's contacts (N), from the trunk touch sensor
+            (contacts only: a push's ``xfrc_applied`` is not in it).
+        tilt: angle between the trunk's z axis and the world's (rad).
+        height: base height (m).
+    """
+    return (trunk_force > TRUNK_CONTACT_N) | (tilt > max_tilt) | (height < min_height)
 
 
 def quat_rotate_inverse(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -103,8 +120,10 @@ class Go1BatchEnv:
         self.datas = [mujoco.MjData(m) for m in self.models]
         # views into each MjData's buffers, fetched once (property access is the hot path's cost)
         self._views = [
-            (d.ctrl, d.qacc, d.actuator_force, d.qpos, d.qvel, d.cfrc_ext, d.xfrc_applied) for d in self.datas
+            (d.ctrl, d.qacc, d.actuator_force, d.qpos, d.qvel, d.cfrc_ext, d.xfrc_applied, d.sensordata)
+            for d in self.datas
         ]
+        self._touch = trunk_touch_address(self.model)
         self._trunk_id = self.model.body(go1.TRUNK_BODY).id
         self._foot_ids = np.array([self.model.body(b).id for b in go1.FOOT_BODIES])
         self._home = self.model.key("home").qpos.copy()
@@ -114,6 +133,9 @@ class Go1BatchEnv:
         self.qacc = np.zeros((n, go1.NV_MJ))
         self.tau = np.zeros((n, go1.NUM_JOINTS))
         self.cfrc = np.zeros((n, nb, 6))
+        self.trunk_force = np.zeros(n)
+        """Largest trunk contact force (N) over the substeps of the last control step (kept across an
+        automatic reset, so it explains the step that terminated)."""
         self.command = np.zeros((n, 3))
         self.action = np.zeros((n, go1.NUM_JOINTS))
         self.prev_action = np.zeros((n, go1.NUM_JOINTS))
@@ -231,35 +253,63 @@ class Go1BatchEnv:
         pushes = self.cfg.randomization.push_interval_s is not None
         pushing = self.push_left > 0
         tau = self.tau
+        touch = self._touch
         for i, (m, d, views) in enumerate(zip(self.models, self.datas, self._views)):
-            ctrl, qacc, force, qpos, qvel, cfrc, xfrc = views
+            ctrl, qacc, force, qpos, qvel, cfrc, xfrc, sensor = views
             ctrl[:] = target[i]
             if pushes:
                 xfrc[self._trunk_id, :3] = self.push[i] if pushing[i] else 0.0
             mujoco.mj_step(m, d)
             self.qacc[i] = qacc
             tau[i] = force
+            trunk = sensor[touch]
             for _ in range(n_sub - 1):
                 mujoco.mj_step(m, d)
                 tau[i] += force
+                trunk = max(trunk, sensor[touch])
+            self.trunk_force[i] = trunk
             self.qpos[i] = qpos
             self.qvel[i] = qvel
             self.cfrc[i] = cfrc
         tau /= n_sub
 
-    def _update_pushes(self) -> None:
+    def kick(self, ids: np.ndarray, dv: np.ndarray) -> None:
+        """Add ``dv`` (k, 3) (world frame, m/s) to the base linear velocity of envs ``ids`` (k,) now;
+        the observation is refreshed."""
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        dv = np.asarray(dv, dtype=np.float64).reshape(len(ids), 3)
+        for i, v in zip(ids, dv):
+            d = self.datas[i]
+            d.qvel[:3] += v
+            mujoco.mj_forward(self.models[i], d)
+            self.qvel[i] = d.qvel
+        self.obs = self._observe()
+
+    def _update_pushes(self) -> bool:
+        """Advance force pushes and start new pushes; True when a kick changed a state."""
         rand = self.cfg.randomization
         self.push_left = np.maximum(self.push_left - 1, 0)
         self.push[self.push_left == 0] = 0.0
         if rand.push_interval_s is None:
-            return
+            return False
         start = (self.push_left == 0) & (self.rng.random(self.num_envs) < self.ctrl_dt / rand.push_interval_s)
         k = int(start.sum())
-        if k:
-            angle = self.rng.uniform(-np.pi, np.pi, k)
-            magnitude = self.rng.uniform(0.3, 1.0, k) * rand.push_force
-            self.push[start] = np.stack([np.cos(angle), np.sin(angle), np.zeros(k)], 1) * magnitude[:, None]
-            self.push_left[start] = max(1, round(rand.push_duration_s / self.ctrl_dt))
+        if not k:
+            return False
+        angle = self.rng.uniform(-np.pi, np.pi, k)
+        direction = np.stack([np.cos(angle), np.sin(angle), np.zeros(k)], 1)
+        if rand.push_kind == "kick":
+            speed = self.rng.uniform(0.3, 1.0, k) * rand.kick_speed
+            ids = np.flatnonzero(start)
+            for i, v in zip(ids, direction * speed[:, None]):
+                self.datas[i].qvel[:3] += v
+                mujoco.mj_forward(self.models[i], self.datas[i])
+                self.qvel[i] = self.datas[i].qvel
+            return True
+        magnitude = self.rng.uniform(0.3, 1.0, k) * rand.push_force
+        self.push[start] = direction * magnitude[:, None]
+        self.push_left[start] = max(1, round(rand.push_duration_s / self.ctrl_dt))
+        return False
 
     def step(self, action: np.ndarray) -> StepOutput:
         """Apply actions (N, 12) for one control step; finished envs reset automatically."""
@@ -279,9 +329,8 @@ class Go1BatchEnv:
         touchdown = contact & (self.air_time > self.ctrl_dt * 1.5)
         air_reward = np.sum((self.air_time - 0.5) * touchdown, axis=1)
         self.air_time[contact] = 0.0
-        trunk_force = np.linalg.norm(self.cfrc[:, self._trunk_id, 3:6], axis=1)
         tilt = np.arccos(np.clip(-gravity[:, 2], -1.0, 1.0))
-        terminated = (trunk_force > 1.0) | (tilt > self.cfg.max_tilt) | (self.qpos[:, 2] < self.cfg.min_height)
+        terminated = fall_mask(self.trunk_force, tilt, self.qpos[:, 2], self.cfg.max_tilt, self.cfg.min_height)
         truncated = (self.steps >= self.cfg.episode_steps) & ~terminated
         reward, terms = compute_reward(
             RewardInputs(
@@ -330,9 +379,9 @@ class Go1BatchEnv:
         resample = self.rng.random(n) < self.ctrl_dt / self.cfg.commands.resample_s
         if resample.any():
             self.command[resample] = self._sample_commands(int(resample.sum()))
-        self._update_pushes()
+        kicked = self._update_pushes()
         done = np.flatnonzero(out.done)
         if len(done):
             self._reset_envs(done)
-        self.obs = self._observe() if len(done) or resample.any() else next_obs
+        self.obs = self._observe() if len(done) or resample.any() or kicked else next_obs
         return out

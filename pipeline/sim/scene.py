@@ -16,6 +16,18 @@ import mujoco
 
 from pipeline.sim import go1_constants as go1
 
+TRUNK_TOUCH = "trunk_touch"
+"""Name of the trunk's touch site and sensor (contact normal force on the trunk, N)."""
+TRUNK_TOUCH_HALF_SIZE = (0.17, 0.15, 0.08)
+"""Half sizes (m) of the touch box: the trunk geoms span x ∈ [−0.125, 0.276], |y| ≤ 0.125, |z| ≤ 0.057."""
+TRUNK_TOUCH_POS = (0.075, 0.0, 0.0)
+"""Centre of the touch box in the trunk frame (m)."""
+
+
+def trunk_touch_address(model: mujoco.MjModel) -> int:
+    """Index of the trunk touch sensor's value in ``data.sensordata``."""
+    return int(model.sensor(TRUNK_TOUCH).adr[0])
+
 
 @dataclass(frozen=True)
 class SceneConfig:
@@ -76,6 +88,14 @@ def build_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
         spec.geom(leg).solimp[0:3] = list(cfg.foot_solimp)
     # Foot contact forces are read from ``data.cfrc_ext`` of the foot bodies; the IMU
     # accelerometer of the shipped model makes MuJoCo run ``mj_rnePostConstraint`` each step.
+    # Trunk contact: a touch sensor sums the normal forces of the trunk body's contacts in a box
+    # that encloses every trunk collision geom. Unlike ``cfrc_ext`` it excludes ``xfrc_applied``
+    # (pushes), and ``mujoco.rollout`` returns it, so the env and the MuJoCo oracle share it.
+    trunk = spec.body(go1.TRUNK_BODY)
+    trunk.add_site(name=TRUNK_TOUCH, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(TRUNK_TOUCH_HALF_SIZE),
+                   pos=list(TRUNK_TOUCH_POS))
+    spec.add_sensor(name=TRUNK_TOUCH, type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                    objname=TRUNK_TOUCH)
     return spec
 
 

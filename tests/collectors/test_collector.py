@@ -205,3 +205,14 @@ def test_bad_arguments_are_one_line_errors() -> None:
         out = subprocess.run([sys.executable, "-m", "pipeline.cli", "collect", *args], capture_output=True,
                              text=True, timeout=60, cwd=REPO)
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and text in out.stderr, out.stderr
+
+
+def test_push_and_command_scale_reach_the_env_config() -> None:
+    from collectors.main import CollectConfig, collector_env_config
+    from pipeline.sim.config import RandomizationConfig, with_pushes
+
+    env_cfg = collector_env_config(CollectConfig(envs=2, push="kick", push_interval_s=2.0, command_scale=1.5))
+    assert env_cfg.randomization.push_kind == "kick" and env_cfg.randomization.push_interval_s == 2.0
+    assert env_cfg.commands.vx == (-0.75, 1.5) and env_cfg.commands.wz == (-1.5, 1.5)
+    assert collector_env_config(CollectConfig()).randomization.push_interval_s is None
+    assert with_pushes(RandomizationConfig(), "force", 1.0).push_kind == "force"

@@ -12,6 +12,7 @@ from learners.heads import (
     discounted_returns,
     history_features,
     joint_targets,
+    obs_context,
 )
 from learners.registry import build as build_module
 from learners.registry import config_to_dict
@@ -95,8 +96,10 @@ def test_dreamer_heads_learn(ds: OfflineDataset) -> None:
     m = tr.task.model
     q, qd = ds.td["state"][:4, :18], ds.td["state"][:4, 18:]
     assert m.policy(ds.td["observation"][:4]).shape == (4, 12)
-    assert m.reward(q, qd, ds.td["action"][:4], ds.td["command"][:4]).shape == (4,)
-    assert m.value(q, qd, ds.td["command"][:4]).shape == (4,)
+    prev, phase = obs_context(ds.td["observation"][:4])
+    assert m.cfg.context and torch.equal(prev, ds.td["observation"][:4, 27:39])
+    assert m.reward(q, qd, ds.td["action"][:4], ds.td["command"][:4], prev, phase).shape == (4,)
+    assert m.value(q, qd, ds.td["command"][:4], prev, phase).shape == (4,)
 
 
 def test_build_module_from_config_dict() -> None:

@@ -131,3 +131,46 @@ def test_scripted_trot_walks_ten_seconds_forward() -> None:
     disp = env.qpos[:, :2] - start
     forward = (disp[:, 0] * np.cos(yaw0) + disp[:, 1] * np.sin(yaw0)) / 10.0
     assert np.all(forward >= 0.2), forward
+
+
+def test_pushed_steps_terminate_only_on_trunk_contact() -> None:
+    """A 100 N push every step (xfrc_applied on the trunk) is not a trunk contact."""
+    rand = RandomizationConfig(push_interval_s=0.02, push_force=100.0, push_duration_s=0.02)
+    env = Go1BatchEnv(EnvConfig(num_envs=2, seed=3, randomization=rand))
+    env.reset()
+    pushed = 0
+    for _ in range(35):
+        out = env.step(np.zeros((2, 12)))
+        pushed += int((np.linalg.norm(out.push_force, axis=1) > 1.0).sum())
+        assert not out.terminated.any(), "a push ended an episode without the trunk touching the floor"
+        assert (env.trunk_force <= 1.0).all()
+    assert pushed >= 30  # the pushes were applied
+
+
+def test_trunk_on_floor_terminates_by_contact_alone() -> None:
+    """Upside down on the floor with the tilt and height tests switched off: the touch sensor ends it."""
+    env = Go1BatchEnv(EnvConfig(num_envs=1, max_tilt=4.0, min_height=-1.0))
+    env.reset()
+    d = env.datas[0]
+    d.qpos[2] = 0.15
+    d.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # rolled by pi
+    env.qpos[0] = d.qpos
+    for _ in range(50):
+        out = env.step(np.zeros((1, 12)))
+        if out.terminated[0]:
+            break
+    assert out.terminated[0] and env.trunk_force[0] > 1.0
+
+
+def test_kicks_change_the_base_velocity_without_terminating() -> None:
+    rand = RandomizationConfig(push_interval_s=0.1, push_kind="kick", kick_speed=0.5)
+    env = Go1BatchEnv(EnvConfig(num_envs=4, seed=1, randomization=rand))
+    env.reset()
+    jumps = 0
+    for _ in range(40):
+        out = env.step(np.zeros((4, 12)))
+        jumps += int((np.linalg.norm(env.qvel[:, :2] - out.next_qvel[:, :2], axis=1) > 0.1).sum())
+        assert not out.terminated.any()
+    assert jumps >= 2
+    env.kick(np.array([0]), np.array([[0.0, 0.7, 0.0]]))
+    assert env.qvel[0, 1] > 0.6

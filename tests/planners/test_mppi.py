@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, shift_plan
+from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, elite_scores, knot_matrix, shift_plan
 
 
 class QuadraticWorld:
@@ -168,3 +168,85 @@ def test_presets_and_validation() -> None:
         MPPIConfig.preset("nope")
     with pytest.raises(ValueError):
         MPPIConfig(samples=10, elites=20)
+
+
+class ScaledWorld(QuadraticWorld):
+    """QuadraticWorld with every reward multiplied by ``scale``."""
+
+    def __init__(self, target: Tensor, scale: float) -> None:
+        super().__init__(target)
+        self.scale = scale
+
+    def rollout(self, root: Any, actions: Tensor) -> Rollout:
+        r = super().rollout(root, actions)
+        return Rollout(actions=r.actions, rewards=r.rewards * self.scale, terminal_value=r.terminal_value)
+
+
+def test_temperature_is_scale_free() -> None:
+    returns = torch.tensor([-3.0, -1.0, -0.5, -0.2, 0.0])
+    w = elite_scores(returns, 0.5)
+    torch.testing.assert_close(elite_scores(100.0 * returns, 0.5), w)
+    torch.testing.assert_close(elite_scores(returns + 7.0, 0.5), w)
+    assert float(w.sum()) == pytest.approx(1.0) and w.argmax() == 4
+    # a small τ selects, a large one averages
+    assert float(elite_scores(returns, 0.02).max()) > 0.99
+    assert float(elite_scores(returns, 1e3).std()) < 1e-3
+    assert torch.equal(elite_scores(torch.zeros(4), 0.5), torch.full((4,), 0.25))
+    # the whole planner: scaling every return by 100 leaves the plan unchanged
+    target = torch.tensor([[0.5, -0.3]] * 4)
+    cfg = dataclasses.replace(CFG, horizon=4, samples=64, iterations=3, elites=8, temperature=0.5, output="mean")
+    a = MPPI(ScaledWorld(target, 1.0), cfg).plan(None)
+    b = MPPI(ScaledWorld(target, 100.0), cfg).plan(None)
+    torch.testing.assert_close(a.mean, b.mean)
+
+
+def test_output_best_sample_and_mean() -> None:
+    target = torch.tensor([[1.0, -1.0]] * 3)
+    base = dataclasses.replace(CFG, horizon=3, samples=64, iterations=1, elites=16, init_std=0.5)
+    world = QuadraticWorld(target)
+    best = MPPI(world, dataclasses.replace(base, output="best")).plan(None)
+    mean = MPPI(world, dataclasses.replace(base, output="mean")).plan(None)
+    sample = MPPI(world, dataclasses.replace(base, output="sample")).plan(None)
+    def ret(m: Tensor) -> float:
+        r = world.rollout(None, m[None])
+        return float(discounted_returns(r.rewards, r.terminal_value, base.gamma)[0])
+
+    # best: the returned sequence's return is the best seen
+    assert ret(best.mean) == pytest.approx(best.best_return, abs=1e-5)
+    assert ret(sample.mean) <= best.best_return + 1e-6 and ret(mean.mean) != ret(best.mean)
+    assert torch.allclose(torch.as_tensor(best.action, dtype=torch.float32), best.mean[0])
+
+
+def test_policy_spread_sets_the_sampling_std() -> None:
+    policy = torch.tensor([[2.0, -2.0]] * 4)
+
+    class NoisyPolicyWorld(QuadraticWorld):
+        def policy_rollout(self, root: Any, num: int, horizon: int, noise_std: float, generator: torch.Generator,
+                           bounds: tuple[float, float]) -> Rollout | None:
+            noise = torch.randn(num, horizon, 2, generator=generator) * noise_std
+            noise[0] = 0.0
+            return self.rollout(root, (policy[None] + noise).clamp(*bounds))
+
+    seen: list[Tensor] = []
+    world = NoisyPolicyWorld(torch.zeros(4, 2))
+    inner = world.rollout
+    world.rollout = lambda root, actions: (seen.append(actions.clone()), inner(root, actions))[1]  # type: ignore[method-assign]
+    cfg = dataclasses.replace(CFG, horizon=4, samples=2064, iterations=1, elites=4, policy_trajectories=64,
+                              policy_noise=0.3, center="policy", std_source="policy", init_std=5.0)
+    MPPI(world, cfg).plan(None)
+    random = seen[-1][1:]  # after the policy rollouts' call: the Gaussian samples (row 0: the old plan)
+    assert float((random - policy).std()) == pytest.approx(0.3, rel=0.15)
+
+
+def test_spline_knots_interpolate() -> None:
+    m = knot_matrix(8, 3)
+    assert m.shape == (8, 3)
+    torch.testing.assert_close(m.sum(1), torch.ones(8))
+    assert m[0].tolist() == [1.0, 0.0, 0.0] and m[-1].tolist() == [0.0, 0.0, 1.0]
+    cfg = dataclasses.replace(CFG, horizon=8, knots=3, samples=16, elites=4, iterations=1)
+    noise = MPPI(QuadraticWorld(torch.zeros(8, 2)), cfg)._noise(16)
+    # piecewise linear between knots: second differences vanish inside each segment
+    d2 = noise[:, 2:] - 2 * noise[:, 1:-1] + noise[:, :-2]
+    assert float(d2[:, :2].abs().max()) < 1e-5
+    with pytest.raises(ValueError, match="knots"):
+        MPPIConfig(knots=1)

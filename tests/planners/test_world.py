@@ -113,6 +113,62 @@ def test_body_velocities_match_mujoco_conventions() -> None:
 def test_tracking_reward_at_perfect_tracking_by_hand() -> None:
     q, qd = standing()
     qd[0], qd[5] = 0.5, 0.3  # forward 0.5 m/s, yaw rate 0.3: exactly the command
-    r = TrackingReward()(torch.as_tensor(q)[None], torch.as_tensor(qd)[None], torch.zeros(1, 12),
-                         torch.tensor([[0.5, 0.0, 0.3]], dtype=torch.float64))
+    r = TrackingReward().of_state(torch.as_tensor(q)[None], torch.as_tensor(qd)[None],
+                                  torch.tensor([[0.5, 0.0, 0.3]], dtype=torch.float64))
     assert float(r) == pytest.approx((1.5 + 0.75) * 0.02)
+
+
+def test_reward_head_is_called_on_its_training_pairs() -> None:
+    """r_θ is trained on (s_t, a_t, prev_action_t, phase_t) -> r_{t+1}; the world must call it with the
+    same inputs: on a real env transition, the world's first-step reward equals the training call."""
+    from learners.heads import DreamerConfig, DreamerHeads, obs_context
+    from pipeline.sim.config import ObsConfig
+    from pipeline.sim.frames import canonicalize
+    from planners.adapters import DreamerReward
+    from planners.components import ObsLayout
+
+    torch.manual_seed(0)
+    obs_cfg = ObsConfig(base_ang_vel=True, gait_phase=True)
+    heads = DreamerHeads(DreamerConfig(n_obs=obs_cfg.dim, hidden=(16,), context=True)).eval()
+    env = Go1BatchEnv(EnvConfig(num_envs=1, obs=obs_cfg, seed=2))
+    env.reset()
+    for _ in range(7):  # a few steps in: a non-zero previous action and clock
+        env.step(rng.normal(size=(1, 12)) * 0.3)
+    action = rng.normal(size=(1, 12)) * 0.3
+    phase = float(env.phase[0])
+    out = env.step(action)
+    c = canonicalize(out.qpos, out.qvel, out.next_qpos, out.next_qvel)
+    q, qd = torch.as_tensor(c.q, dtype=torch.float32), torch.as_tensor(c.qd, dtype=torch.float32)
+    obs = torch.as_tensor(out.obs, dtype=torch.float32)
+    prev, ph = obs_context(obs)  # the training path reads the context from the observation
+    assert ph.item() == pytest.approx(phase, abs=1e-5)
+    a = torch.as_tensor(action, dtype=torch.float32)
+    command = torch.as_tensor(out.command, dtype=torch.float32)
+    trained = heads.reward(q, qd, a, command, prev, ph)  # exactly DreamerHeads.losses' call
+    world = LearnedWorld(random_dynamics("lnn_fd"), reward=DreamerReward(heads), layout=ObsLayout(obs_cfg))
+    root = Root.from_numpy(c.q[0], c.qd[0], out.command[0], prev[0].numpy(), phase=phase)
+    planned = world.rollout(root, a[None])
+    torch.testing.assert_close(planned.rewards[0, 0], trained[0], atol=1e-5, rtol=1e-5)
+    # the old call, on the predicted successor state without the context, is a different input
+    with pytest.raises(ValueError, match="context"):
+        heads.reward(q, qd, a, command)
+
+
+def test_policy_bootstrap_adds_the_policy_tail() -> None:
+    from pipeline.sim.config import ObsConfig
+    from planners.adapters import TrotPolicy
+    from planners.components import ObsLayout
+
+    layout = ObsLayout(ObsConfig(gait_phase=True))
+    q, qd = standing()
+    root = Root.from_numpy(q, qd, [0.5, 0, 0])
+    actions = torch.zeros(3, 2, 12)
+    base = LearnedWorld(Frozen(), policy=TrotPolicy(), layout=layout).rollout(root, actions)
+    boot = LearnedWorld(Frozen(), policy=TrotPolicy(), layout=layout, bootstrap="policy", bootstrap_steps=4)
+    out = boot.rollout(root, actions)
+    torch.testing.assert_close(out.rewards, base.rewards)
+    # the state is frozen, so the tail is 4 discounted copies of the tracking reward of the state
+    r = float(base.rewards[0, -1])
+    assert float(out.terminal_value[0]) == pytest.approx(r * sum(0.99**j for j in range(4)), rel=1e-5)
+    with pytest.raises(ValueError, match="bootstrap"):
+        LearnedWorld(Frozen(), bootstrap="policy", bootstrap_steps=3)
