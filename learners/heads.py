@@ -410,7 +410,6 @@ def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamm
 
 __all__ = [
     "CONTEXT_FEATURES",
-    "HEAD_KINDS",
     "OBSERVABLE_Q_INDEX",
     "PREV_ACTION_COLUMNS",
     "ActuatorConfig",
