@@ -68,3 +68,25 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
             lines.append(f"| {name} | {r['kick']:.2f} | {r['survival']:.2f} ± {r.get('survival_std', 0.0):.2f} | "
                          f"{r['n']} | {r['rmse_after']:.3f} | {r['median_hz']:.0f} |")
     return "\n".join(lines)
+
+
+def rank_correlation(rows: list[dict[str, Any]], errors: dict[str, float]) -> dict[str, Any]:
+    """Spearman ρ between each learned variant's mean survival (over the kicks in ``rows``) and its
+    open-loop error ``errors[variant]`` (e.g. the k-step state error of ``loco eval-dynamics``).
+
+    A negative ρ means lower error, higher survival. Controllers without an error entry are left
+    out; ``rho`` is NaN with fewer than 3 variants or constant inputs.
+    """
+    from scipy.stats import spearmanr
+
+    groups = _by_controller(rows)
+    names = [n for n in groups if n in errors]
+    surv = [sum(r["survival"] for r in groups[n]) / len(groups[n]) for n in names]
+    err = [float(errors[n]) for n in names]
+    rho = float("nan")
+    p = float("nan")
+    if len(names) >= 3 and len(set(surv)) > 1 and len(set(err)) > 1:
+        res = spearmanr(err, surv)
+        rho, p = float(res.statistic), float(res.pvalue)
+    return {"variants": names, "mean_survival": surv, "error": err, "spearman_rho": rho, "p_value": p,
+            "n": len(names)}

@@ -64,3 +64,13 @@ def test_survival_figure_and_table(tmp_path: Path) -> None:
     (tmp_path / "bad.json").write_text(json.dumps([{"kick": 1}]))
     with pytest.raises(ValueError, match="eval-push rows"):
         load_rows(tmp_path / "bad.json")
+
+
+def test_rank_correlation_of_survival_and_error() -> None:
+    from planners.push_report import rank_correlation
+
+    rows = [summarise(n, "push", 0.8, [Trial(i < s, [], [0.01]) for i in range(4)], [0] * 4)
+            for n, s in (("a", 4), ("b", 3), ("c", 1), ("policy", 2))]
+    out = rank_correlation(rows, {"a": 0.1, "b": 0.2, "c": 0.9})
+    assert out["variants"] == ["a", "b", "c"] and out["spearman_rho"] == pytest.approx(-1.0)
+    assert np.isnan(rank_correlation(rows, {"a": 0.1, "b": 0.2})["spearman_rho"])
