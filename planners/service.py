@@ -87,6 +87,10 @@ class PlanConfig:
     """Directory for the JSON evaluation records."""
     seed: int = 0
     """Seed of the env (initial yaw, joint noise) and of the planner's noise."""
+    temperature: float | None = None
+    """Override the preset's scale-free τ."""
+    output: Literal["best", "sample", "mean"] | None = None
+    """Override the preset's output choice (best candidate, score-sampled elite, elite mean)."""
     bootstrap: Bootstrap = "value"
     """Terminal value of the learned world: ``value`` V_θ, ``policy`` the reward of a π_θ rollout
     in the model, ``policy_value`` both."""
@@ -142,7 +146,8 @@ class Evaluator:
     def __init__(self, cfg: PlanConfig, variant: str, source: Source | None, trace: PlanTrace | None) -> None:
         self.cfg, self.variant, self.source, self.trace = cfg, variant, source, trace
         self.preset = cfg.preset or ("oracle" if variant == "oracle" else "default")
-        self.mppi = MPPIConfig.preset(self.preset, seed=cfg.seed)
+        over = {k: v for k, v in (("temperature", cfg.temperature), ("output", cfg.output)) if v is not None}
+        self.mppi = MPPIConfig.preset(self.preset, seed=cfg.seed, **over)
         self.comps = self._load()
         self.global_step = 0
 
