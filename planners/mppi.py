@@ -112,14 +112,15 @@ class MPPIConfig:
 
 PRESETS: dict[str, MPPIConfig] = {
     # PIP-Loco / VIP-Loco sizes (H 8, 500 samples, 6 iterations, 100 elites, 20 policy rollouts,
-    # γ 0.99); departures, each measured (README "Planner"): centred on π's rollout with π's spread
-    # instead of the shifted plan with std 1; scale-free τ 0.5 instead of exp(0.1 (R − max R)); the
-    # best candidate is applied instead of the smoothed mean.
-    "default": MPPIConfig(center="policy", std_source="policy"),
+    # γ 0.99); departures, each measured on `realtime` (README "Planner"): centred on π's rollout with
+    # π's spread instead of the shifted plan with std 1; scale-free τ 0.5 instead of exp(0.1 (R − max R))
+    # (effective sample size 2.2 of 12 instead of 12.0); the last elite mean is applied, never blended
+    # with the previous plan (the best candidate tracked 2x worse nominally: 0.21 vs 0.12 m/s over lnn_fd).
+    "default": MPPIConfig(center="policy", std_source="policy", output="mean"),
     # fits ≥ 30 Hz on 2 shared CPU cores (`loco bench planner`): TD-MPC2's horizon 3, one iteration.
     "realtime": MPPIConfig(
         horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16, center="policy",
-        std_source="policy",
+        std_source="policy", output="mean",
     ),
     # MuJoCo as the model: physics is the cost, so fewer samples than `default`.
     "oracle": MPPIConfig(horizon=8, samples=64, iterations=2, elites=16, policy_trajectories=8, center="policy",
