@@ -5,9 +5,11 @@ out. Importing this module is cheap (no torch): the builders import the model cl
 so ``loco --help``, the report and tyro's ``Literal`` choices do not load torch.
 
 Names:
-    dynamics variants  ``bnn`` (black-box delta MLP), ``lnn_fd`` (DeLaN, forward-dynamics loss,
+    dynamics variants  ``bnn`` (black-box delta MLP), ``bnn_si`` (black-box acceleration MLP through
+                       the LNNs' semi-implicit Euler), ``lnn_fd`` (DeLaN, forward-dynamics loss,
                        Cholesky solve), ``lnn_diag`` (same, eigendecomposition solve), ``lnn_id``
-                       (DeLaN, inverse-dynamics loss), ``lnn_com`` (reduced torso-CoM LNN);
+                       (DeLaN, joint inverse + forward dynamics loss), ``lnn_com`` (reduced torso-CoM
+                       LNN), ``lnn_contact`` (lnn_fd with a contact-structured F = sum J_foot^T lambda);
     heads              ``estimator``, ``actuator``, ``dreamer`` (π_θ, r_θ, V_θ);
     the expert         ``expert`` (the PPO actor, a store variant like the others);
     plan controllers   every dynamics variant plus ``expert``, ``policy`` (π_θ alone), ``oracle``
@@ -24,7 +26,7 @@ if TYPE_CHECKING:
 
     from learners.models.base import DynamicsModel
 
-DynamicsVariant = Literal["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com"]
+DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "lnn_contact"]
 HeadName = Literal["estimator", "actuator", "dreamer"]
 LearnVariant = Literal[DynamicsVariant, HeadName]
 Baseline = Literal["expert", "policy", "oracle"]
@@ -44,9 +46,9 @@ EXPERT = "expert"
 """Store name of the PPO expert."""
 STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, EXPERT)
 """Everything the checkpoint store holds and :func:`build` rebuilds."""
-FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "lnn_fd", "lnn_diag")
+FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_contact")
 """Full-state forward models (open-loop rollout training applies to these)."""
-LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id")
+LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id", "lnn_contact")
 """Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
 
 
@@ -61,7 +63,7 @@ def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
 def config_class(variant: str) -> type:
     """The frozen dataclass config type of ``variant``."""
     check(variant)
-    if variant == "bnn":
+    if variant in ("bnn", "bnn_si"):
         from learners.models.bnn import BNNConfig
 
         return BNNConfig
@@ -129,9 +131,12 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
     check(variant, DYNAMICS_VARIANTS)
     if variant == "bnn":
         return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
+    if variant == "bnn_si":
+        return bnn.BNNSI(coerce_config(cfg, bnn.BNNConfig))
     if variant == "lnn_com" and cfg is None:
         return lnn.LNNCoM(lnn.LNNCoM.default_config())
-    cls = {"lnn_fd": lnn.LNNFD, "lnn_diag": lnn.LNNDiag, "lnn_id": lnn.LNNID, "lnn_com": lnn.LNNCoM}[variant]
+    cls = {"lnn_fd": lnn.LNNFD, "lnn_diag": lnn.LNNDiag, "lnn_id": lnn.LNNID, "lnn_com": lnn.LNNCoM,
+           "lnn_contact": lnn.LNNContact}[variant]
     return cls(coerce_config(cfg, lnn.LNNConfig))
 
 

@@ -13,13 +13,14 @@ Usage::
         q_next, qd_next = model.step(q, qd, u)      # q, qd: (B, 18), u: (B, 12)
         qs, qds = model.rollout(q, qd, u_seq)       # u_seq: (B, H, 12) -> (B, H, 18) each
 
-Variants: ``bnn`` (bnn.py), ``lnn_fd``, ``lnn_diag``, ``lnn_id``, ``lnn_com`` (lnn.py over the DeLaN
-network in lagrangian.py). ``toy.py`` holds analytic pendulums for tests; ``bench.py`` the speed
+Variants: ``bnn``, ``bnn_si`` (bnn.py), ``lnn_fd``, ``lnn_diag``, ``lnn_id``, ``lnn_com``, ``lnn_contact``
+(lnn.py over the DeLaN network in lagrangian.py; ``lnn_contact``'s foot Jacobians in kinematics.py, the
+MuJoCo priors in go1_physics.py). ``toy.py`` holds analytic pendulums for tests; ``bench.py`` the speed
 benchmark (``python -m learners.models.bench`` / ``loco bench dynamics``).
 """
 
 from learners.models.base import DynamicsBatch, DynamicsModel, compute_stats
-from learners.models.bnn import BNN, BNNConfig, ObsBNN, ObsBNNConfig
+from learners.models.bnn import BNN, BNNSI, BNNConfig, ObsBNN, ObsBNNConfig
 from learners.models.lagrangian import LagrangianDynamics, LNNConfig
 from learners.models.lnn import (
     COM_Q_FEATURE_INDEX,
@@ -27,6 +28,7 @@ from learners.models.lnn import (
     LNNFD,
     LNNID,
     LNNCoM,
+    LNNContact,
     LNNDiag,
 )
 from learners.registry import DYNAMICS_VARIANTS as VARIANTS
@@ -34,6 +36,7 @@ from learners.registry import make_model
 
 __all__ = [
     "BNN",
+    "BNNSI",
     "COM_Q_FEATURE_INDEX",
     "GO1_Q_FEATURE_INDEX",
     "LNNFD",
@@ -44,6 +47,7 @@ __all__ = [
     "DynamicsModel",
     "LNNCoM",
     "LNNConfig",
+    "LNNContact",
     "LNNDiag",
     "LagrangianDynamics",
     "ObsBNN",

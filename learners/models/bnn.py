@@ -112,6 +112,63 @@ class BNN(DynamicsModel):
             net.out_std.copy_(torch.cat([get("dq_std", ones), get("dqd_std", ones)]))
 
 
+class BNNSI(BNN):
+    """Black-box MLP predicting the *acceleration*, integrated like the LNNs (semi-implicit Euler).
+
+    ``qdd = net(q-features, qd, u)`` with the output normalised by the finite-difference acceleration
+    ``(qd_next - qd)/dt`` (mean ``mean(dqd)/dt``, std ``std(dqd)/dt``); ``qd' = qd + qdd dt``,
+    ``q' = q + qd' dt``. Trained with the LNNs' forward-dynamics loss (normalised next-state MSE), so
+    it differs from ``lnn_fd`` only in having no Lagrangian structure.
+    """
+
+    variant = "bnn_si"
+
+    def __init__(self, cfg: BNNConfig) -> None:
+        DynamicsModel.__init__(self)
+        self.cfg = cfg
+        self.n_q = n = cfg.n_q
+        self.n_u = cfg.n_u
+        self.dt = float(cfg.dt)
+        idx = tuple(range(n)) if cfg.q_feature_index is None else tuple(cfg.q_feature_index)
+        self._all_features = idx == tuple(range(n))
+        self.register_buffer("feat_idx", torch.tensor(idx, dtype=torch.long), persistent=False)
+        self.net = MLP(len(idx) + n + cfg.n_u, cfg.hidden, n, cfg.activation, in_norm=True, out_norm=True)
+        self.register_buffer("q_scale", torch.ones(n))
+        self.register_buffer("qd_scale", torch.ones(n))
+
+    def forward(self, q: Tensor, qd: Tensor, u: Tensor) -> Tensor:  # type: ignore[override]
+        """Predicted ``qdd`` Shape (batch, n_q)."""
+        return self.net(self._inputs(q, qd, u))
+
+    def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Semi-implicit Euler with the predicted acceleration. Shapes (batch, n_q)."""
+        qd_next = qd + self(q, qd, u) * self.dt
+        return q + qd_next * self.dt, qd_next
+
+    def loss(self, batch: DynamicsBatch) -> Tensor:
+        """``mean(((q' - q_next)/std(dq))^2) + mean(((qd' - qd_next)/std(dqd))^2)`` (dimensionless)."""
+        q_next, qd_next = self.step(batch.q, batch.qd, batch.u)
+        return (((q_next - batch.q_next) / self.q_scale).square().mean()
+                + ((qd_next - batch.qd_next) / self.qd_scale).square().mean())
+
+    def set_normalization(self, stats: dict[str, Tensor]) -> None:
+        """Input as :class:`BNN`; output ``mean/std(dqd)/dt``; loss scales ``std(dq), std(dqd)``."""
+        with torch.no_grad():
+            def get(key: str, default: Tensor) -> Tensor:
+                return torch.as_tensor(stats[key]).to(default) if key in stats else default
+
+            n, nu, net = self.n_q, self.n_u, self.net
+            ones, zeros = net.out_std.new_ones(n), net.out_std.new_zeros(n)
+            net.in_mean.copy_(torch.cat([get("q_mean", zeros).index_select(0, self.feat_idx), get("qd_mean", zeros),
+                                         get("u_mean", zeros.new_zeros(nu))]))
+            net.in_std.copy_(torch.cat([get("q_std", ones).index_select(0, self.feat_idx), get("qd_std", ones),
+                                        get("u_std", ones.new_ones(nu))]))
+            net.out_mean.copy_(get("dqd_mean", zeros) / self.dt)
+            net.out_std.copy_(get("dqd_std", ones * self.dt) / self.dt)
+            self.q_scale.copy_(get("dq_std", ones))
+            self.qd_scale.copy_(get("dqd_std", ones))
+
+
 @dataclass(frozen=True)
 class ObsBNNConfig:
     """Configuration of the observation BNN ``d_theta(o, a) -> o_next``.

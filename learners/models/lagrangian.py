@@ -99,6 +99,25 @@ class LNNConfig:
             loss). Semi-implicit Euler predicts ``q' - q = dt*qd + dt^2*qdd`` while an exact
             integration gives about ``dt*qd + dt^2/2*qdd``, so the q term pulls ``qdd`` towards half
             its value with relative weight ``(dt*std(qdd)/std(qd))^2``; lower it when that is large.
+        mass_prior: physical prior ``M0`` of the mass matrix. ``"go1"``: MuJoCo's Go1 mass matrix in
+            our coordinates at the nominal standing pose (n_q = 18; for an unactuated n_q = 6 CoM
+            model its base block); ``"none"``: ``M0 = I`` (the original DeLaN scaling); ``"auto"``:
+            ``"go1"`` for those two shapes, else ``"none"``. With a prior, ``M(q) = D^1/2 (L L^T +
+            eps I) D^1/2`` with ``D = diag(M0)`` (so ``eps`` and ``diag_shift`` are relative to the
+            robot's own inertia, i.e. in physical units), and the heads start at ``M(q) = M0``
+            exactly (zero head weights, biases from the Cholesky factor of ``D^-1/2 M0 D^-1/2``).
+        force_units: ``"accel"``: ``F_theta = M0 diag(std(dqd)/dt) f`` with f the MLP's output in
+            the BNN's normalised velocity-delta units (one unit of f moves ``qd'`` by one std of
+            ``qd_next - qd`` at ``M = M0``); ``"newton"``: the MLP's raw output is the force (the
+            original behaviour).
+        id_mode: ``lnn_id`` only: ``"joint"`` (DeLaN-style: forward-dynamics loss + ``id_weight`` x
+            the physical-unit inverse-dynamics loss + the total-mass pin, see :class:`~learners.models.lnn.LNNID`)
+            or ``"legacy"`` (the original ID-only loss with ``tau_std`` scales).
+        id_weight: weight of the inverse-dynamics term in ``id_mode="joint"``.
+        contact_residual: ``lnn_contact`` only: scale of its residual force (1 = the BNN's normalised
+            units, as ``force_units="accel"``).
+        gravity_prior: add ``m g z`` (total mass from the MJCF, ``z = q[2]``) to the learned potential
+            (only with a ``"go1"`` mass prior).
     """
 
     n_q: int = 18
@@ -109,13 +128,26 @@ class LNNConfig:
     diag_shift: float = 1e-3
     q_feature_index: tuple[int, ...] | None = None
     use_force: bool = True
-    force_hidden: tuple[int, ...] = (128, 128)
+    force_hidden: tuple[int, ...] = (256, 256)
     force_activation: str = "tanh"
     force_inputs: tuple[str, ...] = FORCE_INPUTS
     actuated: bool = True
     solve: Solve = "cholesky"
     dt: float = 0.02
     fd_q_weight: float = 1.0
+    mass_prior: Literal["auto", "none", "go1"] = "auto"
+    force_units: Literal["accel", "newton"] = "accel"
+    gravity_prior: bool = True
+    contact_residual: float = 0.1
+    id_mode: Literal["joint", "legacy"] = "joint"
+    id_weight: float = 0.1
+
+    def resolved_mass_prior(self) -> str:
+        """``"go1"`` or ``"none"`` (``"auto"`` resolved by shape, see :attr:`mass_prior`)."""
+        if self.mass_prior != "auto":
+            return self.mass_prior
+        go1 = (self.n_q == 18 and self.n_u == 12 and self.actuated) or (self.n_q == 6 and not self.actuated)
+        return "go1" if go1 else "none"
 
     def __post_init__(self) -> None:
         if self.n_q < 1 or self.n_u < 0:
@@ -141,6 +173,29 @@ class LNNConfig:
             raise ValueError(f"force_inputs must be a non-empty subset of {FORCE_INPUTS}, got {self.force_inputs}")
         if self.dt <= 0:
             raise ValueError("dt must be > 0")
+        if self.mass_prior not in ("auto", "none", "go1"):
+            raise ValueError(f"mass_prior must be 'auto', 'none' or 'go1', got {self.mass_prior!r}")
+        if self.mass_prior == "go1" and self.n_q not in (6, 18):
+            raise ValueError(f"mass_prior='go1' needs n_q 18 (full state) or 6 (CoM), got {self.n_q}")
+        if self.id_mode not in ("joint", "legacy"):
+            raise ValueError(f"id_mode must be 'joint' or 'legacy', got {self.id_mode!r}")
+        if self.force_units not in ("accel", "newton"):
+            raise ValueError(f"force_units must be 'accel' or 'newton', got {self.force_units!r}")
+
+
+#: LNNConfig overrides that restore the original (unscaled) DeLaN set-up, for the record
+LEGACY_LNN: dict[str, object] = {"mass_prior": "none", "force_units": "newton", "gravity_prior": False,
+                                 "force_hidden": (128, 128)}
+
+
+def prior_mass_matrix(cfg: LNNConfig) -> Tensor | None:
+    """``M0`` of :attr:`LNNConfig.mass_prior` (float64, Shape (n_q, n_q)), or None for no prior."""
+    if cfg.resolved_mass_prior() == "none":
+        return None
+    from learners.models.go1_physics import nominal_mass_matrix
+
+    M0 = torch.as_tensor(nominal_mass_matrix(), dtype=torch.float64)
+    return M0 if cfg.n_q == 18 else M0[:6, :6].clone()
 
 
 def tril_indices(n: int) -> tuple[Tensor, Tensor]:
@@ -166,6 +221,7 @@ class _Net(NamedTuple):
     V: Shape (batch,) potential. ds: trunk activation derivatives, Shape (batch, width) each.
     sig: Shape (batch, n) softplus' of the raw diagonal.
     W1: Shape (width, m) first trunk layer with the input normalisation folded in.
+    Wh: Shape (n_tril + 1, width) head weight with the per-row physical scale folded in.
     """
 
     padded: Tensor
@@ -173,6 +229,7 @@ class _Net(NamedTuple):
     ds: list[Tensor]
     sig: Tensor
     W1: Tensor
+    Wh: Tensor
 
     @property
     def packed(self) -> Tensor:
@@ -238,10 +295,29 @@ class LagrangianDynamics(DynamicsModel):
         self.register_buffer("qd_scale", torch.ones(n))
         self.register_buffer("tau_scale", torch.ones(n))
 
+        # physical scaling (see LNNConfig.mass_prior): L = diag(l_scale) L~, eps in units of diag(M0)
+        M0 = prior_mass_matrix(cfg)
+        self._scaled = M0 is not None
+        s = M0.diagonal().sqrt() if M0 is not None else torch.ones(n, dtype=torch.float64)
+        dflt = torch.get_default_dtype()
+        self.register_buffer("l_scale", s.to(dflt))
+        self.register_buffer("head_scale", torch.cat([torch.ones(n), s.to(dflt)[rows[n:]], torch.ones(1)]))
+        self.register_buffer("eps_diag", (self.eps * s.square()).to(dflt))
+        self.register_buffer("mass_prior", (M0 if M0 is not None else torch.eye(n, dtype=torch.float64)).to(dflt))
+        grav = torch.zeros(n)
+        if M0 is not None and cfg.gravity_prior:
+            from learners.models.go1_physics import GRAVITY, total_mass
+
+            grav[2] = total_mass() * GRAVITY
+        self._grav = bool(grav.any())
+        self.register_buffer("grav_prior", grav)
+
         dims = [m, *cfg.hidden]
         self.trunk = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
         # head rows: [0, n) raw diagonal of L, [n, n_tril) strictly-lower entries, n_tril: V
         self.head = nn.Linear(cfg.hidden[-1], self.n_tril + 1)
+        if M0 is not None:
+            self._init_head_from_prior(M0)
 
         self.force: MLP | None = None
         if cfg.use_force:
@@ -249,6 +325,32 @@ class LagrangianDynamics(DynamicsModel):
             # zero output layer: the model starts conservative (F = 0)
             # its input normalisation buffers are set by set_normalization
             self.force = MLP(f_in, cfg.force_hidden, n, cfg.force_activation, zero_last=True, in_norm=True)
+        # F = f @ force_map^T: M0 diag(std(dqd)/dt) in "accel" units (std set by set_normalization)
+        self._force_mapped = cfg.use_force and cfg.force_units == "accel"
+        self.register_buffer("force_map", self.mass_prior.clone())
+
+    def _init_head_from_prior(self, M0: Tensor) -> None:
+        """Zero head weights and biases such that ``M(q) = M0`` at every q, ``V = 0`` (+ prior)."""
+        n = self.n_q
+        d = M0.diagonal().sqrt()
+        Mt = M0 / d[:, None] / d[None, :] - self.eps * torch.eye(n, dtype=M0.dtype)
+        C = torch.linalg.cholesky(Mt)
+        if float(C.diagonal().min()) <= self.diag_shift:
+            raise ValueError("the mass prior's Cholesky diagonal is below diag_shift; lower eps / diag_shift")
+        diag = C.diagonal() - self.diag_shift
+        raw = diag + torch.log(-torch.expm1(-diag))  # softplus^-1
+        with torch.no_grad():
+            self.head.weight.zero_()
+            b = torch.zeros(self.n_tril + 1, dtype=torch.float64)
+            b[:n] = raw
+            b[n : self.n_tril] = C[self.tril_rows[n:], self.tril_cols[n:]]
+            self.head.bias.copy_(b.to(self.head.bias))
+
+    def _head(self) -> tuple[Tensor, Tensor]:
+        """Head weight Shape (n_tril + 1, width) and bias with the physical row scale folded in."""
+        if not self._scaled:
+            return self.head.weight, self.head.bias
+        return self.head.weight * self.head_scale.unsqueeze(1), self.head.bias * self.head_scale
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -311,10 +413,13 @@ class LagrangianDynamics(DynamicsModel):
             W, b = (W1, b1) if i == 0 else (lin.weight, lin.bias)
             h, d = activate_with_grad(torch.addmm(b, h, W.t()), self.activation)
             ds.append(d)
-        out = torch.addmm(self.head.bias, h, self.head.weight.t())  # (batch, n_tril + 1)
+        Wh, bh = self._head()
+        out = torch.addmm(bh, h, Wh.t())  # (batch, n_tril + 1)
         raw_diag = out[:, :n].contiguous()  # elementwise ops on the strided slice are slow
         sig = torch.sigmoid(raw_diag)  # softplus'
         diag = nn.functional.softplus(raw_diag).add_(self.diag_shift)
+        if self._scaled:
+            sig, diag = sig * self.l_scale, diag * self.l_scale
         if torch.is_grad_enabled():
             V = out[:, nt]
             padded = torch.cat([diag, out[:, n:nt], out.new_zeros(out.shape[0], 1)], dim=1)
@@ -323,14 +428,14 @@ class LagrangianDynamics(DynamicsModel):
             padded = out
             padded[:, :n] = diag
             padded[:, nt] = 0.0
-        return _Net(padded, V, ds, sig, W1)
+        return _Net(padded, V, ds, sig, W1, Wh)
 
     def _tangent(self, net: _Net, qd: Tensor) -> Tensor:
         """Forward-mode derivative ``dL/dq . qd`` (packed, Shape (batch, n_tril))."""
         hd = self._features(qd)
         for i, (lin, d) in enumerate(zip(self.trunk, net.ds)):
             hd = torch.mm(hd, (net.W1 if i == 0 else lin.weight).t()).mul_(d)
-        ld = torch.mm(hd, self.head.weight[: self.n_tril].t())
+        ld = torch.mm(hd, net.Wh[: self.n_tril].t())
         ld[:, : self.n_q] *= net.sig
         return ld
 
@@ -339,7 +444,7 @@ class LagrangianDynamics(DynamicsModel):
         ``sum_p gp_p * L_p + v_coef * V`` (``gp``: Shape (batch, n_tril) seed on the packed ``L``,
         ``None`` for zero)."""
         n, nt = self.n_q, self.n_tril
-        W = self.head.weight
+        W = net.Wh
         if gp is not None:
             gp[:, :n] *= net.sig  # through softplus
             if v_coef != 0.0:
@@ -371,12 +476,13 @@ class LagrangianDynamics(DynamicsModel):
         """Network outputs and the bias force ``c + g = Mdot qd - d/dq (T - V)`` Shape (batch, n)."""
         net = self._net(q)
         mdot_qd, _w, gp = self._kinetic(net, qd)
-        return net, mdot_qd - self._reverse(net, gp, v_coef=-1.0)
+        bias = mdot_qd - self._reverse(net, gp, v_coef=-1.0)
+        return net, (bias + self.grav_prior if self._grav else bias)
 
     def _mass_from_factor(self, L: Tensor) -> Tensor:
         M = torch.bmm(L, L.transpose(1, 2))
         if self.eps:
-            M.diagonal(dim1=1, dim2=2).add_(self.eps)
+            M.diagonal(dim1=1, dim2=2).add_(self.eps_diag)
         return M
 
     def _force_input(self, q: Tensor, qd: Tensor, u: Tensor | None) -> Tensor:
@@ -458,8 +564,9 @@ class LagrangianDynamics(DynamicsModel):
         n, nt, B = self.n_q, self.n_tril, q.shape[0]
         W1, b1 = self._first_layer()
         # head rows in column-major order, the V row last: Shape (n_tril + 1, width)
-        Wh = self.head.weight.index_select(0, self.cm_perm)
-        Wl, bl = Wh[:nt], self.head.bias.index_select(0, self.cm_perm[:nt])
+        Wh0, bh0 = self._head()
+        Wh = Wh0.index_select(0, self.cm_perm)
+        Wl, bl = Wh[:nt], bh0.index_select(0, self.cm_perm[:nt])
         Ws = [W1, *(lin.weight for lin in self.trunk[1:])]
         bs = [b1, *(lin.bias for lin in self.trunk[1:])]
         widths = [W.shape[0] for W in Ws]
@@ -480,7 +587,11 @@ class LagrangianDynamics(DynamicsModel):
         # L's diagonal through softplus
         raw = P.index_select(0, self.cm_diag)
         sig = torch.sigmoid(raw)  # softplus'
-        P.index_copy_(0, self.cm_diag, nn.functional.softplus(raw).add_(self.diag_shift))
+        diag = nn.functional.softplus(raw).add_(self.diag_shift)
+        if self._scaled:
+            sig.mul_(self.l_scale.unsqueeze(1))
+            diag.mul_(self.l_scale.unsqueeze(1))
+        P.index_copy_(0, self.cm_diag, diag)
         Pd.index_copy_(0, self.cm_diag, Pd.index_select(0, self.cm_diag).mul_(sig))
         # kinetic terms on the packed triangle: w = L^T qd, wd = Ldot^T qd (sums over columns),
         # Mdot qd = Ldot w + L wd (sums over rows), adjoint seed dT/dL_p = qd_{row p} w_{col p}
@@ -504,6 +615,8 @@ class LagrangianDynamics(DynamicsModel):
             bias.sub_(gq)
         else:
             bias.index_add_(0, self.feat_idx, gq, alpha=-1.0)
+        if self._grav:
+            bias.add_(self.grav_prior.unsqueeze(1))
         return P, bias
 
     def _cholesky_solve_t(self, P: Tensor, rhs: Tensor) -> Tensor:
@@ -531,7 +644,7 @@ class LagrangianDynamics(DynamicsModel):
             lj = P[off[j] : off[j] + n - j]  # column j of L: rows j..n-1, Shape (n-j, batch)
             if j == 0:  # the first rank-1 term of L L^T fills the whole (uninitialised) M block
                 torch.mul(lj.unsqueeze(1), lj.unsqueeze(0), out=A[:, :n])
-                A[:, :n].diagonal(dim1=0, dim2=1).add_(self.eps)
+                A[:, :n].diagonal(dim1=0, dim2=1).add_(self.eps_diag)
             else:
                 A[j:, j:n].addcmul_(lj.unsqueeze(1), lj.unsqueeze(0))
             d = A[j, j].sqrt_()
@@ -589,6 +702,8 @@ class LagrangianDynamics(DynamicsModel):
             h = torch.addmm(b, h, W.t(), out=self._work(f"f{i}", (B, lin.out_features), q))
             if i < last:
                 h = activate(h, f.activation)
+        if self._force_mapped:
+            h = torch.mm(h, self.force_map.t(), out=self._work("f_map", (B, self.n_q), q))
         return h
 
     def _forward_dynamics_t(self, q: Tensor, qd: Tensor, u: Tensor, route: Solve) -> Tensor:
@@ -619,7 +734,7 @@ class LagrangianDynamics(DynamicsModel):
         L = self._work("L", (B, n * n), P, zero=True).index_copy_(1, self.cm_dense_pos, P.t()).view(B, n, n)
         M = torch.bmm(L, L.transpose(1, 2), out=self._work("M", (B, n, n), P))
         if self.eps:
-            M.diagonal(dim1=1, dim2=2).add_(self.eps)
+            M.diagonal(dim1=1, dim2=2).add_(self.eps_diag)
         lam, V = torch.linalg.eigh(M)
         y = torch.mul(V, rhs.t().unsqueeze(2)).sum(1).div_(lam)  # Lambda^-1 V^T rhs, Shape (batch, n)
         return torch.mul(V, y.unsqueeze(1)).sum(2)
@@ -635,11 +750,13 @@ class LagrangianDynamics(DynamicsModel):
 
     def potential(self, q: Tensor) -> Tensor:
         """Potential energy ``V(q)``. Shape (batch,)."""
-        return self._net(q).V
+        V = self._net(q).V
+        return V + self.grav_prior[2] * q[:, 2] if self._grav else V
 
     def gravity(self, q: Tensor) -> Tensor:
         """``g(q) = dV/dq``. Shape (batch, n_q)."""
-        return self._reverse(self._net(q), None, v_coef=1.0)
+        g = self._reverse(self._net(q), None, v_coef=1.0)
+        return g + self.grav_prior if self._grav else g
 
     def mass_matrix_dot(self, q: Tensor, qd: Tensor) -> Tensor:
         """``Mdot = dM/dq . qd``. Shape (batch, n_q, n_q)."""
@@ -663,18 +780,20 @@ class LagrangianDynamics(DynamicsModel):
         missing ``u`` is read as zeros). Shape (batch, n_q)."""
         if self.force is None:
             return q.new_zeros(q.shape[0], self.n_q)
-        return self.force(self._force_input(q, qd, u))
+        f = self.force(self._force_input(q, qd, u))
+        return f @ self.force_map.t() if self._force_mapped else f
 
     def kinetic_energy(self, q: Tensor, qd: Tensor) -> Tensor:
         """``T = 1/2 qd^T M qd``. Shape (batch,)."""
         w = self._lt_vec(self._net(q).packed, qd.index_select(1, self.tril_rows))
-        return 0.5 * (w.square().sum(1) + self.eps * qd.square().sum(1))
+        return 0.5 * (w.square().sum(1) + (self.eps_diag * qd.square()).sum(1))
 
     def energy(self, q: Tensor, qd: Tensor) -> Tensor:
         """Model energy ``1/2 qd^T M qd + V``. Shape (batch,)."""
         net = self._net(q)
         w = self._lt_vec(net.packed, qd.index_select(1, self.tril_rows))
-        return 0.5 * (w.square().sum(1) + self.eps * qd.square().sum(1)) + net.V
+        V = net.V + self.grav_prior[2] * q[:, 2] if self._grav else net.V
+        return 0.5 * (w.square().sum(1) + (self.eps_diag * qd.square()).sum(1)) + V
 
     def inverse_dynamics(self, q: Tensor, qd: Tensor, qdd: Tensor, u: Tensor | None = None) -> Tensor:
         """Generalized force the model needs for ``qdd``: ``tau = M qdd + c + g - F_theta``.
@@ -685,7 +804,7 @@ class LagrangianDynamics(DynamicsModel):
         net, bias = self._terms(q, qd)
         v = self._lt_vec(net.packed, qdd.index_select(1, self.tril_rows))  # L^T qdd
         m_qdd = torch.mm(net.packed * v.index_select(1, self.tril_cols), self.sel_rows)  # L L^T qdd
-        tau = torch.add(m_qdd, qdd, alpha=self.eps) + bias
+        tau = m_qdd + self.eps_diag * qdd + bias
         if self.force is not None:
             tau = tau - self.external_force(q, qd, u)
         return tau
@@ -769,6 +888,32 @@ class LagrangianDynamics(DynamicsModel):
         tau = self.inverse_dynamics(batch.q, batch.qd, qdd, batch.u)
         return ((self.actuation(batch.u) - tau) / self.tau_scale).square().mean()
 
+    def physical_force_scale(self) -> Tensor:
+        """Per-row unit of generalized force for the physical ID loss, Shape (n_q,): the force that
+        gives one std of the finite-difference acceleration at the prior's inertia,
+        ``diag(M0) * std(qd_next - qd) / dt`` (N on base position, N m on rpy and joints)."""
+        return self.mass_prior.diagonal() * self.qd_scale / self.dt
+
+    def physical_id_loss(self, batch: DynamicsBatch) -> Tensor:
+        """Inverse-dynamics loss in physical units (dimensionless): the residual ``B u - tau_pred`` at
+        the finite-difference acceleration ``(qd_next - qd)/dt`` -- the same 20 ms interval as the
+        logged torque, which is the interval's mean -- divided per row by
+        :meth:`physical_force_scale`. See :func:`id_residual_loss` for why this does not depend on
+        the units of any coordinate."""
+        qdd = (batch.qd_next - batch.qd) / self.dt
+        tau = self.inverse_dynamics(batch.q, batch.qd, qdd, batch.u)
+        return id_residual_loss(self.actuation(batch.u) - tau, self.mass_prior.diagonal(), self.qd_scale / self.dt)
+
+    def mass_pin_loss(self, q: Tensor) -> Tensor:
+        """``mean(((M[:3,:3](q) - m I) / m)^2)``: the base translational block of the true M is the
+        total mass times I at every q (base position in the world frame); pins it to the prior's
+        ``m = M0[0, 0]`` (only for a Go1 prior; zero otherwise). q Shape (batch, n_q) -> scalar."""
+        if not self._scaled or self.n_q != 18:
+            return q.new_zeros(())
+        M = self.mass_matrix(q)[:, :3, :3]
+        m = self.mass_prior[0, 0]
+        return ((M - m * torch.eye(3, dtype=M.dtype, device=M.device)) / m).square().mean()
+
     def loss(self, batch: DynamicsBatch) -> Tensor:
         """Default training loss: :meth:`fd_loss`."""
         return self.fd_loss(batch)
@@ -801,9 +946,28 @@ class LagrangianDynamics(DynamicsModel):
             put(self.q_scale, "dq_std")
             put(self.qd_scale, "dqd_std")
             put(self.tau_scale, "tau_std")
+            if self._force_mapped and "dqd_std" in stats:  # F = M0 diag(std(dqd)/dt) f
+                acc_std = torch.as_tensor(stats["dqd_std"]).to(self.force_map) / self.dt
+                self.force_map.copy_(self.mass_prior * acc_std.unsqueeze(0))
 
     def extra_repr(self) -> str:
         return f"n_q={self.n_q}, n_u={self.n_u}, solve={self.cfg.solve!r}, dt={self.dt}"
+
+
+def id_residual_loss(resid: Tensor, m_diag: Tensor, acc_std: Tensor) -> Tensor:
+    """``mean((resid / (m_diag * acc_std))^2)``: an inverse-dynamics residual (generalized force)
+    measured in units of "the force that makes one std of acceleration at the prior's inertia".
+
+    Under a change of units of coordinate i (``q_i -> k q_i``), generalized forces scale as ``1/k``,
+    inertias as ``1/k^2`` and accelerations as ``k``, so every term is unchanged: the loss does not
+    depend on whether the base rows are in m or cm, rad or degrees.
+
+    Args:
+        resid: Shape (batch, n), ``B u - tau_pred``.
+        m_diag: Shape (n,), prior inertia ``diag(M0)``.
+        acc_std: Shape (n,), std of the acceleration of each coordinate.
+    """
+    return (resid / (m_diag * acc_std)).square().mean()
 
 
 def num_params(model: nn.Module) -> int:
@@ -811,4 +975,5 @@ def num_params(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
-__all__ = ["LNNConfig", "LagrangianDynamics", "Solve", "num_params", "tril_indices"]
+__all__ = ["LEGACY_LNN", "LNNConfig", "LagrangianDynamics", "Solve", "id_residual_loss", "num_params",
+           "prior_mass_matrix", "tril_indices"]

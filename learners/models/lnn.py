@@ -8,6 +8,9 @@ lnn_diag    same loss, forward route ``"eig"`` (``M^-1 = P Lambda^-1 P^T``; the 
             "diagonalisation")
 lnn_id      inverse-dynamics loss ``||B u - tau_pred||^2`` at the finite-difference qdd;
             inference is forward dynamics, so equal weights give equal predictions to lnn_fd
+lnn_contact lnn_fd whose F_theta is contact structured: ``F = sum_f J_f(q)^T lambda_f + r``, foot
+            Jacobians from differentiable Go1 kinematics, world-frame foot forces lambda (N) and a
+            small residual r from one MLP that also sees the feet's heights and velocities
 lnn_com     reduced CoM state X (n_q = 6: pose; qd = twist), no ``B u``: forcing only through
             ``F_theta(X, Xd, context)``, the context ``u`` being any vector (n_u configurable)
 ==========  ==================================================================================
@@ -21,10 +24,13 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import torch
 from torch import Tensor
 
 from learners.models.base import DynamicsBatch
+from learners.models.kinematics import FootKinematics
 from learners.models.lagrangian import LagrangianDynamics, LNNConfig
+from learners.models.mlp import MLP
 
 #: Go1 full state: base z, roll, pitch and the 12 joints (physics does not depend on x, y, yaw).
 GO1_Q_FEATURE_INDEX: tuple[int, ...] = (2, 3, 4, *range(6, 18))
@@ -51,8 +57,20 @@ class LNNDiag(LNNFD):
         super().__init__(dataclasses.replace(cfg, solve="eig"))
 
 
+#: rows of each batch the total-mass pin of lnn_id is evaluated on (it needs one more M(q) pass)
+PIN_ROWS = 32
+
+
 class LNNID(LagrangianDynamics):
-    """DeLaN trained with the inverse-dynamics loss (:meth:`id_loss`); predicts by forward dynamics.
+    """DeLaN with an inverse-dynamics loss; predicts by forward dynamics.
+
+    ``cfg.id_mode="joint"`` (default): ``fd_loss + id_weight * physical_id_loss + mass_pin_loss``:
+    the next-state loss keeps forward rollouts honest, the inverse-dynamics residual is measured in
+    physical units on every row (base rows included, at the finite-difference acceleration of the
+    same interval as the mean torque), and the base translational block of M is pinned to the
+    robot's total mass (without it the unactuated base rows, whose target is 0, let M's base block
+    collapse to eps while F_theta(q, qd) absorbs c + g). ``"legacy"``: the original
+    ``mean(((B u - tau_pred) / tau_std)^2)``.
 
     Mind ``LNNConfig.force_inputs``: an ``F_theta`` that sees ``u`` can learn ``F = -B u`` and drive
     the inverse-dynamics loss to ~0 with ``M -> eps*I`` (then it predicts ``qdd = 0``).
@@ -61,8 +79,72 @@ class LNNID(LagrangianDynamics):
     variant = "lnn_id"
 
     def loss(self, batch: DynamicsBatch) -> Tensor:
-        """``mean(((B u - tau_pred) / tau_scale)^2)`` (scalar)."""
-        return self.id_loss(batch)
+        """Scalar training loss of ``cfg.id_mode`` (dimensionless)."""
+        if self.cfg.id_mode == "legacy":
+            return self.id_loss(batch)
+        return (self.fd_loss(batch) + self.cfg.id_weight * self.physical_id_loss(batch)
+                + self.mass_pin_loss(batch.q[:PIN_ROWS]))
+
+
+#: physical normalisation of lnn_contact's foot features: height above the floor of the foot centre
+#: (m, offset by the foot radius) and foot velocity (m/s)
+FOOT_HEIGHT_MEAN, FOOT_HEIGHT_STD, FOOT_VEL_STD = 0.023, 0.05, 0.5
+
+
+class LNNContact(LNNFD):
+    """:class:`LNNFD` with a contact-structured external force (Go1 full state only).
+
+    ``F_theta(q, qd, u) = sum_f J_f(q)^T lambda_f + M0 diag(std(dqd)/dt) (rho * r)``: ``J_f`` the
+    3 x 18 Jacobian of foot f's centre in our coordinates (:class:`FootKinematics`, exact against
+    MuJoCo), ``lambda_f`` its world-frame (heading-frame) ground force, and ``r`` a residual in the
+    BNN's normalised units scaled by ``rho = cfg.contact_residual``. One MLP gives
+    ``[lambda_n (12), r (18)]`` from ``cfg.force_inputs`` plus the feet's heights and velocities
+    ``J_f qd`` (a kinematic contact estimate, available at planning time);
+    ``lambda = (m g / 4) (lambda_n + [0, 0, 1])`` (zero-initialised output: every foot carries a
+    quarter of the weight, which cancels gravity on the base). Logged contact flags are not an
+    input: the planner's state carries none.
+    """
+
+    variant = "lnn_contact"
+
+    def __init__(self, cfg: LNNConfig) -> None:
+        if cfg.n_q != 18 or cfg.n_u != 12 or not cfg.actuated or not cfg.use_force:
+            raise ValueError("lnn_contact needs the Go1 full state (n_q=18, n_u=12, actuated, use_force)")
+        super().__init__(cfg)
+        from learners.models.go1_physics import GRAVITY, total_mass
+
+        self.feet = FootKinematics()
+        assert self.force is not None
+        f_in = self.force.in_dim
+        self.force = MLP(f_in + 16, cfg.force_hidden, 12 + self.n_q, cfg.force_activation, zero_last=True,
+                         in_norm=True)
+        with torch.no_grad():
+            self.force.in_mean[f_in : f_in + 4] = FOOT_HEIGHT_MEAN
+            self.force.in_std[f_in : f_in + 4] = FOOT_HEIGHT_STD
+            self.force.in_std[f_in + 4 :] = FOOT_VEL_STD
+        self.register_buffer("lambda_scale", torch.tensor(total_mass() * GRAVITY / 4.0))
+        self._force_mapped = True  # the residual is in accel units whatever cfg.force_units says
+
+    def contact_forces(self, q: Tensor, qd: Tensor, u: Tensor | None = None) -> tuple[Tensor, Tensor, tuple]:
+        """Foot forces ``lambda`` Shape (batch, 4, 3) (N, world / heading frame), the residual force
+        Shape (batch, n_q), and the kinematic terms at q (see :meth:`FootKinematics.terms`)."""
+        assert self.force is not None
+        terms = self.feet.terms(q)
+        vel = self.feet.velocities(terms, qd)
+        x = torch.cat([self._force_input(q, qd, u), terms[0][..., 2], vel.flatten(1)], 1)
+        out = self.force(x)
+        lam = out[:, :12].reshape(-1, 4, 3) * self.lambda_scale
+        lam = lam + torch.stack([torch.zeros_like(self.lambda_scale)] * 2 + [self.lambda_scale])
+        resid = (self.cfg.contact_residual * out[:, 12:]) @ self.force_map.t()
+        return lam, resid, terms
+
+    def external_force(self, q: Tensor, qd: Tensor, u: Tensor | None = None) -> Tensor:
+        """``sum_f J_f^T lambda_f + residual``, Shape (batch, n_q)."""
+        lam, resid, terms = self.contact_forces(q, qd, u)
+        return self.feet.transpose_apply(terms, lam) + resid
+
+    def _external_force_t(self, q: Tensor, qd: Tensor, u: Tensor | None) -> Tensor:
+        return self.external_force(q, qd, u)
 
 
 class LNNCoM(LNNFD):
@@ -86,4 +168,5 @@ class LNNCoM(LNNFD):
         return LNNConfig(**kw)
 
 
-__all__ = ["COM_Q_FEATURE_INDEX", "GO1_Q_FEATURE_INDEX", "LNNFD", "LNNID", "LNNCoM", "LNNConfig", "LNNDiag"]
+__all__ = ["COM_Q_FEATURE_INDEX", "GO1_Q_FEATURE_INDEX", "LNNFD", "LNNID", "LNNCoM", "LNNConfig", "LNNContact",
+           "LNNDiag"]
