@@ -98,6 +98,8 @@ class EvalConfig:
     """Torch device for evaluation and --sample-efficiency training."""
     select: Annotated[CollectorSelection, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectorSelection)
     """Which collectors of the archive to evaluate on (``--collectors`` / ``--exclude-collectors``)."""
+    exact_structure: bool = True
+    """Also check how well MuJoCo's own M, c, g with F = 0 explain the test accelerations."""
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -313,6 +315,116 @@ def physics_checks(model: Any, ds: OfflineDataset, n_states: int) -> dict[str, f
     }
 
 
+#: out-of-distribution configurations for the M(q) check: name -> (joint offset from nominal (12,),
+#: base z, roll); small random perturbations are added per state (see :func:`ood_states`)
+OOD_POSES: dict[str, tuple[tuple[float, ...], float, float]] = {
+    "crouched": ((0.0, 0.5, -0.7) * 4, 0.17, 0.0),
+    "leg_lifted": ((0.0, -0.6, 0.9) + (0.0,) * 9, 0.27, 0.0),
+    "large_roll": ((0.0,) * 12, 0.27, 0.5),
+}
+
+
+def ood_states(n_per_pose: int = 16, seed: int = 0) -> dict[str, np.ndarray]:
+    """Configurations outside an expert walking data set, Shape (n_per_pose, 18) per pose name, in the
+    heading frame (x = y = yaw = 0): deep crouch, front-left leg lifted high, 0.5 rad roll; each with
+    N(0, 0.05) rad joint noise."""
+    from pipeline import go1_constants as go1
+
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name, (dj, z, roll) in OOD_POSES.items():
+        q = np.zeros((n_per_pose, 18))
+        q[:, 2], q[:, 3] = z, roll
+        q[:, 6:] = go1.NOMINAL_JOINTS + np.asarray(dj) + rng.normal(0, 0.05, (n_per_pose, 12))
+        out[name] = q
+    return out
+
+
+def mass_errors_at(model: Any, q: np.ndarray) -> dict[str, float]:
+    """Relative Frobenius error of the learned M against MuJoCo's at configurations q Shape (N, 18):
+    whole matrix, joint block, and the same for the nominal-pose prior M0 as a reference."""
+    from learners.models.go1_physics import mass_matrix_at, nominal_mass_matrix
+
+    M_true = torch.as_tensor(np.stack([mass_matrix_at(x) for x in q]))
+    with torch.no_grad():
+        M = model.double().mass_matrix(torch.as_tensor(q))
+    M0 = torch.as_tensor(nominal_mass_matrix()).expand_as(M_true)
+
+    def rel(a: torch.Tensor, b: torch.Tensor) -> float:
+        return float(((a - b).flatten(1).norm(dim=1) / b.flatten(1).norm(dim=1)).mean())
+
+    return {"mass_rel_frob": rel(M, M_true), "mass_rel_frob_joints": rel(M[:, 6:, 6:], M_true[:, 6:, 6:]),
+            "prior_rel_frob": rel(M0, M_true), "prior_rel_frob_joints": rel(M0[:, 6:, 6:], M_true[:, 6:, 6:])}
+
+
+def ood_mass_checks(model: Any, n_per_pose: int = 16) -> dict[str, float]:
+    """:func:`mass_errors_at` at each of :data:`OOD_POSES` (keys ``ood_<pose>_<metric>``)."""
+    out = {}
+    for name, q in ood_states(n_per_pose).items():
+        for k, v in mass_errors_at(model, q).items():
+            out[f"ood_{name}_{k}"] = v
+    return out
+
+
+def exact_structure_check(ds: OfflineDataset, n_states: int = 2000) -> dict[str, float]:
+    """Can the contact-free Lagrangian structure represent the data? MuJoCo's own ``M, c, g`` in
+    our coordinates with ``F = 0``: ``qdd = M_q^-1 (B u - (c + g)_q)`` at test states, against the
+    measured accelerations (MuJoCo's ``qacc`` at the step start, converted, and the finite difference
+    ``(qd_next - qd)/dt`` of the interval whose mean torque is logged). Reports R^2 (1 - SSE/SST,
+    pooled over coordinates after dividing each by its std) on joints and base, also with MuJoCo's
+    joint damping added to F (the only non-contact passive force of the model), and the share of
+    states with at least one foot in contact when the archive logs it.
+
+    Uses ``(c + g)_q = T^T (M Tdot qd + qfrc_bias)``, ``M_q = T^T M T`` (``qvel = T qd``).
+    """
+    import mujoco
+
+    from pipeline.sim.scene import build_model
+    from pipeline.sim.state import body_rate_matrix_dot, q_to_qpos, qd_to_qvel, velocity_map
+
+    td = ds.split("test")
+    n = int(td.batch_size[0])
+    td = td[torch.linspace(0, n - 1, min(n, n_states)).round().long()]
+    q, qd = (x.numpy() for x in split_state(td["state"].double()))
+    _qn, qdn = (x.numpy() for x in split_state(td["next", "state"].double()))
+    tau = td["torque"].double().numpy()
+    qdd_meas = td["qdd"].double().numpy()
+    qdd_fd = (qdn - qd) / ds.dt
+    mj = build_model()
+    data = mujoco.MjData(mj)
+    pred, pred_damped = np.zeros_like(q), np.zeros_like(q)
+    full = np.zeros((mj.nv, mj.nv))
+    for i in range(len(q)):
+        data.qpos[:] = q_to_qpos(q[i])
+        data.qvel[:] = qd_to_qvel(q[i], qd[i])
+        mujoco.mj_forward(mj, data)
+        mujoco.mj_fullM(mj, data, full)
+        T = velocity_map(q[i])
+        tdot_qd = np.zeros(18)
+        tdot_qd[3:6] = body_rate_matrix_dot(q[i, 3:6], qd[i, 3:6]) @ qd[i, 3:6]
+        Mq = T.T @ full @ T
+        cg = T.T @ (full @ tdot_qd + data.qfrc_bias)
+        rhs = -cg
+        rhs[6:] += tau[i]
+        pred[i] = np.linalg.solve(Mq, rhs)
+        damp = np.zeros(18)
+        damp[6:] = -mj.dof_damping[6:] * qd[i, 6:]
+        pred_damped[i] = np.linalg.solve(Mq, rhs + damp)
+
+    def r2(p: np.ndarray, y: np.ndarray, cols: slice) -> float:
+        sd = y[:, cols].std(0)
+        sd[sd == 0] = 1.0
+        e, c = (p[:, cols] - y[:, cols]) / sd, (y[:, cols] - y[:, cols].mean(0)) / sd
+        return float(1 - (e**2).sum() / (c**2).sum())
+
+    out = {"states": float(len(q))}
+    for tag, y in (("qacc", qdd_meas), ("fd", qdd_fd)):
+        for part, cols in (("joints", slice(6, 18)), ("base", slice(0, 6))):
+            out[f"r2_{part}_{tag}"] = r2(pred, y, cols)
+            out[f"r2_{part}_{tag}_damped"] = r2(pred_damped, y, cols)
+    return out
+
+
 # ----------------------------------------------------------------------------- sample efficiency
 
 
@@ -463,7 +575,42 @@ def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], k
     return made
 
 
-def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]]) -> dict[str, Any]:
+def _mean_std(xs: list[float]) -> dict[str, float]:
+    """Mean and std (ddof 0) over the finite values, and how many there were."""
+    ys = [x for x in xs if x is not None and math.isfinite(x)]
+    return {"mean": float(np.mean(ys)) if ys else float("nan"), "std": float(np.std(ys)) if ys else float("nan"),
+            "n": float(len(ys))}
+
+
+def summarise(kstep: list[dict[str, Any]], physics: list[dict[str, Any]],
+              se: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean +- std over seeds: k-step metrics per (variant, k), physics metrics per variant, sample
+    efficiency per (variant, n_train)."""
+    out: dict[str, Any] = {"kstep": {}, "physics": {}, "sample_efficiency": {}}
+    for r in kstep:
+        key = f"{r['variant']}/k{int(r['k'])}"
+        if key in out["kstep"]:
+            continue
+        rows = [x for x in kstep if x["variant"] == r["variant"] and x["k"] == r["k"]]
+        out["kstep"][key] = {m: _mean_std([x[m] for x in rows])
+                             for m in ("state_err", "base_pos_err", "base_rot_err", "joint_rmse", "diverged")}
+    for v in sorted({r["variant"] for r in physics}):
+        rows = [x for x in physics if x["variant"] == v]
+        keys = [k for k in rows[0] if k not in ("variant", "seed", "version")]
+        out["physics"][v] = {k: _mean_std([x.get(k, float("nan")) for x in rows]) for k in keys}
+    for r in se:
+        key = f"{r['variant']}/{r['n_train']}"
+        if key in out["sample_efficiency"]:
+            continue
+        rows = [x for x in se if x["variant"] == r["variant"] and x["n_train"] == r["n_train"]]
+        out["sample_efficiency"][key] = {m: _mean_std([x[m] for x in rows])
+                                         for m in ("test_one_step_err", "state_err_k")}
+    return out
+
+
+def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
+            physics: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The paper's / the issue's claims checked against the numbers (means over seeds)."""
     def at(v: str, k: int, metric: str) -> float:
         return _mean([r[metric] for r in kstep if r["variant"] == v and r["k"] == k])
 
@@ -475,9 +622,29 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]]) -> dict[str, 
                                          "claim": ">= 0.40", "holds": bool(red >= 0.4)}
         bp, fp = at("bnn", 25, "base_pos_err"), at("lnn_fd", 25, "base_pos_err")
         out["lnn_fd_vs_bnn_25_step"]["base_pos_reduction"] = 1 - fp / bp if bp > 0 else float("nan")
+    variants = sorted({r["variant"] for r in kstep})
+    if math.isfinite(b) and b > 0:
+        out["vs_bnn_25_step"] = {v: {"state_err": at(v, 25, "state_err"), "ratio_to_bnn": at(v, 25, "state_err") / b,
+                                     "diverged": at(v, 25, "diverged")} for v in variants}
+    m_err = _mean([r["mass_rel_frob"] for r in (physics or []) if r["variant"] == "lnn_fd"])
+    if math.isfinite(b) and math.isfinite(f) and b > 0:
+        out["lnn_fd_within_10pct_of_bnn_and_M_err"] = {
+            "ratio_to_bnn": f / b, "mass_rel_frob": m_err, "claim": "ratio <= 1.10 and M error <= 0.5",
+            "holds": bool(f / b <= 1.1 and math.isfinite(m_err) and m_err <= 0.5)}
+    c = at("lnn_contact", 25, "state_err")
+    if math.isfinite(b) and math.isfinite(c) and b > 0:
+        out["lnn_contact_vs_bnn_25_step"] = {"bnn_state_err": b, "lnn_contact_state_err": c, "reduction": 1 - c / b,
+                                              "claim": ">= 0.40 (the paper's claim, the moonshot)",
+                                              "holds": bool(1 - c / b >= 0.4)}
+    ids = [r for r in kstep if r["variant"] == "lnn_id" and r["k"] == 25]
+    if ids:
+        bounded = [1 - r["diverged"] for r in ids]
+        out["lnn_id_bounded_25_step"] = {"bounded_fraction_mean": float(np.mean(bounded)),
+                                         "bounded_fraction_min": float(np.min(bounded)), "claim": ">= 0.95",
+                                         "holds": bool(np.min(bounded) >= 0.95)}
     if se:
-        def err(v: str, n: int) -> float:
-            return _mean([r["test_one_step_err"] for r in se if r["variant"] == v and r["n_train"] == n])
+        def err(v: str, n: int, metric: str = "test_one_step_err") -> float:
+            return _mean([r[metric] for r in se if r["variant"] == v and r["n_train"] == n])
 
         ns = sorted({r["n_train"] for r in se})
         n_max = ns[-1]
@@ -488,6 +655,13 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]]) -> dict[str, 
             e10 = err("lnn_fd", n10)
             out["lnn_fd_tenth_data"] = {"bnn_n": n_max, "bnn_err": target, "lnn_fd_n": n10, "lnn_fd_err": e10,
                                         "holds": bool(math.isfinite(e10) and e10 <= target)}
+        reach: dict[str, Any] = {}
+        for metric in ("test_one_step_err", "state_err_k"):
+            t = err("bnn", n_max, metric)
+            reach[metric] = {"bnn_full_data": t, **{
+                v: next((n for n in ns if err(v, n, metric) <= t), None)
+                for v in sorted({r["variant"] for r in se})}}
+        out["smallest_n_reaching_bnn_full_data"] = reach
     return out
 
 
@@ -531,7 +705,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
             kstep.append({"variant": v, "seed": seed, "version": f.version, **row})
         if v in LNN_FULL:
             physics.append({"variant": v, "seed": seed, "version": f.version,
-                            **physics_checks(model, ds, cfg.physics_states)})
+                            **physics_checks(model, ds, cfg.physics_states), **ood_mass_checks(model)})
         print(json.dumps({"evaluated": v, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
     seeds = sorted({s for _, s in chosen}) or list(cfg.seeds or (0,))
     se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std) if cfg.sample_efficiency else []
@@ -551,7 +725,9 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         "kstep": kstep,
         "physics": physics,
         "sample_efficiency": se,
-        "claims": _claims(kstep, se),
+        "exact_structure": exact_structure_check(ds) if cfg.exact_structure else {},
+        "summary": summarise(kstep, physics, se),
+        "claims": _claims(kstep, se, physics),
         "figures": figures,
         "warnings": warnings,
     }

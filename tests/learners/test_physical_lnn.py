@@ -178,3 +178,82 @@ def test_mass_prior_is_pose_dependent_truth_at_nominal_only():
     q = nominal_q().copy()
     q[6:9] += 0.5
     assert np.abs(mass_matrix_at(q) - nominal_mass_matrix()).max() > 1e-3
+
+
+def test_lnn_id_loss_is_invariant_to_base_row_units():
+    """The physical ID loss: rescaling a coordinate's unit (m -> cm on base position, rad -> degrees on
+    rpy) scales its generalized force by 1/k, its inertia by 1/k^2 and its acceleration by k, and the
+    loss does not change; the legacy ``tau_std`` normalisation (one fixed N m unit on every base row)
+    does."""
+    from learners.models.lagrangian import id_residual_loss
+
+    g = torch.Generator().manual_seed(0)
+    resid = torch.randn(64, 18, generator=g, dtype=F64) * 10
+    m_diag = torch.as_tensor(nominal_mass_matrix()).diagonal()
+    acc_std = torch.rand(18, generator=g, dtype=F64) * 5 + 0.5
+    k = torch.ones(18, dtype=F64)
+    k[0:3], k[3:6] = 100.0, 180.0 / np.pi
+    ref = id_residual_loss(resid, m_diag, acc_std)
+    torch.testing.assert_close(id_residual_loss(resid / k, m_diag / k**2, acc_std * k), ref, rtol=1e-12, atol=0)
+    tau_std = torch.full((18,), 4.0, dtype=F64)
+    legacy = ((resid / tau_std).square().mean(), ((resid / k) / tau_std).square().mean())
+    assert abs(float(legacy[1] / legacy[0]) - 1) > 0.2  # the base rows (1/3 of the terms) all but vanish
+
+
+def test_lnn_id_joint_loss_mass_pin_and_gradients():
+    """lnn_id (joint mode): the total-mass pin is zero at init (M0's base block is m I) and positive
+    once M moves; the loss back-propagates into the M/V head and F_theta."""
+    model = _scaled_model("lnn_id")
+    q, qd, u = _go1_states(32)
+    assert float(model.mass_pin_loss(q).detach()) < 1e-12
+    from learners.models.base import DynamicsBatch
+
+    batch = DynamicsBatch(q, qd, u, q + 0.02 * qd, qd + 0.01 * torch.randn_like(qd))
+    loss = model.loss(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and float(model.head.bias.grad.abs().sum()) > 0
+    assert float(model.force.layers[-1].weight.grad.abs().sum()) > 0
+    with torch.no_grad():
+        model.head.bias[:3] += 0.5
+    assert float(model.mass_pin_loss(q)) > 1e-3
+
+
+def test_bnn_si_zero_output_matches_bnn_and_uses_semi_implicit_euler():
+    from learners.models.bnn import BNNSI
+
+    torch.manual_seed(0)
+    si = BNNSI(BNNConfig(q_feature_index=GO1_Q_FEATURE_INDEX, hidden=(16, 16))).to(F64)
+    si.set_normalization(_stats())
+    q, qd, u = _go1_states(4)
+    with torch.no_grad():
+        for p in si.net.layers[-1].parameters():
+            p.zero_()
+        qn, qdn = si.step(q, qd, u)
+    st = _stats()
+    torch.testing.assert_close(qdn, qd + st["dqd_mean"])  # = a zero-output BNN's velocity
+    torch.testing.assert_close(qn, q + qdn * si.dt)
+
+
+def test_lnn_contact_init_carries_the_weight():
+    """At init every foot carries m g / 4 upward: the base z generalized force is m g (cancelling the
+    m g z prior), the joints get J^T lambda (the stance torques), and the mass matrix is M0."""
+    model = _scaled_model("lnn_contact")
+    q, qd, u = _go1_states(6)
+    with torch.no_grad():
+        F = model.external_force(q, qd, u)
+        lam, resid, _terms = model.contact_forces(q, qd, u)
+    torch.testing.assert_close(F[:, 2], torch.full((6,), total_mass() * 9.81, dtype=F64), rtol=1e-6, atol=1e-6)
+    assert float(resid.abs().max()) == 0.0
+    J = model.feet.jacobian(q)
+    torch.testing.assert_close(F, torch.einsum("bfiq,bfi->bq", J, lam))
+
+
+def test_ood_mass_check_reports_the_prior_at_init():
+    """At init the learned M is the prior, so the OOD check's model and prior errors coincide, and
+    the prior is wrong away from the nominal pose (the check can fail)."""
+    from learners.eval_dynamics import ood_mass_checks
+
+    out = ood_mass_checks(_scaled_model(), n_per_pose=3)
+    for pose in ("crouched", "leg_lifted", "large_roll"):
+        assert out[f"ood_{pose}_mass_rel_frob"] == pytest.approx(out[f"ood_{pose}_prior_rel_frob"], abs=1e-5)
+    assert out["ood_crouched_prior_rel_frob_joints"] > 0.05
