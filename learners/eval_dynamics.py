@@ -90,6 +90,9 @@ class EvalConfig:
     always added as the largest size)."""
     se_steps: int = 500
     """Gradient steps per (variant, seed, size) trained by --sample-efficiency."""
+    se_train: bool = True
+    """With --sample-efficiency, train the (variant, seed, size) points that have no checkpoint
+    (``--no-se-train``: leave them out)."""
     se_batch_size: int = 256
     """Batch size of those runs."""
     hidden: int = 256
@@ -328,7 +331,7 @@ def ood_states(n_per_pose: int = 16, seed: int = 0) -> dict[str, np.ndarray]:
     """Configurations outside an expert walking data set, Shape (n_per_pose, 18) per pose name, in the
     heading frame (x = y = yaw = 0): deep crouch, front-left leg lifted high, 0.5 rad roll; each with
     N(0, 0.05) rad joint noise."""
-    from pipeline import go1_constants as go1
+    from pipeline.sim import go1_constants as go1
 
     rng = np.random.default_rng(seed)
     out = {}
@@ -441,10 +444,11 @@ def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], ful
     for v in cfg.variants:
         for seed in seeds:
             for size in sizes:
-                key = (v, seed, None if size == n_full else size)
-                f = have.get(key)
+                f = have.get((v, seed, None if size == n_full else size))
                 if f is not None:
                     model, source = load_checkpoint(f.path).build(), str(f.path)
+                elif not cfg.se_train:
+                    continue
                 else:
                     ds = OfflineDataset(full.td, full.collectors, full.episode_keys, full.data_hash,
                                         DatasetConfig(val_fraction=full.cfg.val_fraction,

@@ -50,6 +50,8 @@ FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "l
 """Full-state forward models (open-loop rollout training applies to these)."""
 LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id", "lnn_contact")
 """Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
+GO1_ONLY: tuple[str, ...] = ("lnn_contact",)
+"""Variants tied to the Go1 full state (n_q = 18, n_u = 12: they use the robot's foot kinematics)."""
 
 
 def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
@@ -174,6 +176,7 @@ __all__ = [
     "DYNAMICS_VARIANTS",
     "EXPERT",
     "FULL_STATE_FORWARD",
+    "GO1_ONLY",
     "HEADS",
     "LEARN_VARIANTS",
     "LNN_FULL",

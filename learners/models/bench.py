@@ -18,7 +18,7 @@ import torch
 
 from learners.models.lagrangian import LNNConfig
 from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
-from learners.registry import DYNAMICS_VARIANTS, make_model
+from learners.registry import DYNAMICS_VARIANTS, GO1_ONLY, make_model
 
 DEFAULT_VARIANTS: tuple[str, ...] = DYNAMICS_VARIANTS
 
@@ -65,7 +65,8 @@ def bench_dynamics(
 
     Args:
         batches: batch sizes to time.
-        variants: which of :data:`learners.registry.DYNAMICS_VARIANTS`.
+        variants: which of :data:`learners.registry.DYNAMICS_VARIANTS` (those in ``GO1_ONLY`` are
+            left out when ``cfg`` is not Go1 sized).
         cfg: LNN config for the full-state variants (default: Go1 sizes n_q=18, n_u=12, hidden
             [256, 256], ``GO1_Q_FEATURE_INDEX``); the BNN is built from it (same n_q, n_u,
             hidden, q features).
@@ -96,6 +97,8 @@ def bench_dynamics(
     if threads is not None:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
+    if (cfg.n_q, cfg.n_u) != (18, 12):  # the Go1-only variants need the Go1 full state
+        variants = [v for v in variants if v not in GO1_ONLY]
     models = {v: make_model(v, com_cfg if v == "lnn_com" else cfg).to(dtype).eval() for v in variants}
     rows: list[dict[str, Any]] = []
     per_round: dict[tuple[str, int], list[float]] = {}

@@ -110,6 +110,9 @@ class LNNConfig:
             the BNN's normalised velocity-delta units (one unit of f moves ``qd'`` by one std of
             ``qd_next - qd`` at ``M = M0``); ``"newton"``: the MLP's raw output is the force (the
             original behaviour).
+        mass_prior_weight: weight of a penalty keeping ``M(q)`` near the prior ``M0`` (relative,
+            :meth:`LagrangianDynamics.prior_pin_loss`) in the lnn_fd / lnn_diag / lnn_contact / lnn_id
+            losses; 0 (default) = off.
         id_mode: ``lnn_id`` only: ``"joint"`` (DeLaN-style: forward-dynamics loss + ``id_weight`` x
             the physical-unit inverse-dynamics loss + the total-mass pin, see :class:`~learners.models.lnn.LNNID`)
             or ``"legacy"`` (the original ID-only loss with ``tau_std`` scales).
@@ -139,6 +142,7 @@ class LNNConfig:
     force_units: Literal["accel", "newton"] = "accel"
     gravity_prior: bool = True
     contact_residual: float = 0.1
+    mass_prior_weight: float = 0.0
     id_mode: Literal["joint", "legacy"] = "joint"
     id_weight: float = 0.1
 
@@ -177,6 +181,8 @@ class LNNConfig:
             raise ValueError(f"mass_prior must be 'auto', 'none' or 'go1', got {self.mass_prior!r}")
         if self.mass_prior == "go1" and self.n_q not in (6, 18):
             raise ValueError(f"mass_prior='go1' needs n_q 18 (full state) or 6 (CoM), got {self.n_q}")
+        if self.mass_prior_weight < 0:
+            raise ValueError("mass_prior_weight must be >= 0")
         if self.id_mode not in ("joint", "legacy"):
             raise ValueError(f"id_mode must be 'joint' or 'legacy', got {self.id_mode!r}")
         if self.force_units not in ("accel", "newton"):
@@ -913,6 +919,13 @@ class LagrangianDynamics(DynamicsModel):
         M = self.mass_matrix(q)[:, :3, :3]
         m = self.mass_prior[0, 0]
         return ((M - m * torch.eye(3, dtype=M.dtype, device=M.device)) / m).square().mean()
+
+    def prior_pin_loss(self, q: Tensor) -> Tensor:
+        """``mean((D^-1/2 (M(q) - M0) D^-1/2)^2)`` with ``D = diag(M0)``: how far the learned mass
+        matrix strays from the prior, every entry relative to its rows' and columns' inertia
+        (dimensionless). q Shape (batch, n_q) -> scalar."""
+        d = self.mass_prior.diagonal().rsqrt()
+        return ((self.mass_matrix(q) - self.mass_prior) * d.unsqueeze(1) * d.unsqueeze(0)).square().mean()
 
     def loss(self, batch: DynamicsBatch) -> Tensor:
         """Default training loss: :meth:`fd_loss`."""

@@ -38,14 +38,23 @@ GO1_Q_FEATURE_INDEX: tuple[int, ...] = (2, 3, 4, *range(6, 18))
 COM_Q_FEATURE_INDEX: tuple[int, ...] = (2, 3, 4)
 
 
+#: rows of each batch the mass-matrix pins (lnn_id's total mass, ``mass_prior_weight``) are evaluated
+#: on (each needs one more M(q) pass)
+PIN_ROWS = 32
+
+
 class LNNFD(LagrangianDynamics):
     """DeLaN trained with the forward-dynamics loss (:meth:`fd_loss`); Cholesky route by default."""
 
     variant = "lnn_fd"
 
     def loss(self, batch: DynamicsBatch) -> Tensor:
-        """Normalised next-state MSE after semi-implicit Euler integration (scalar)."""
-        return self.fd_loss(batch)
+        """Normalised next-state MSE after semi-implicit Euler integration (dimensionless), plus
+        ``cfg.mass_prior_weight`` x :meth:`prior_pin_loss` when that weight is set."""
+        loss = self.fd_loss(batch)
+        if self.cfg.mass_prior_weight:
+            loss = loss + self.cfg.mass_prior_weight * self.prior_pin_loss(batch.q[:PIN_ROWS])
+        return loss
 
 
 class LNNDiag(LNNFD):
@@ -55,10 +64,6 @@ class LNNDiag(LNNFD):
 
     def __init__(self, cfg: LNNConfig) -> None:
         super().__init__(dataclasses.replace(cfg, solve="eig"))
-
-
-#: rows of each batch the total-mass pin of lnn_id is evaluated on (it needs one more M(q) pass)
-PIN_ROWS = 32
 
 
 class LNNID(LagrangianDynamics):
@@ -82,8 +87,11 @@ class LNNID(LagrangianDynamics):
         """Scalar training loss of ``cfg.id_mode`` (dimensionless)."""
         if self.cfg.id_mode == "legacy":
             return self.id_loss(batch)
-        return (self.fd_loss(batch) + self.cfg.id_weight * self.physical_id_loss(batch)
+        loss = (self.fd_loss(batch) + self.cfg.id_weight * self.physical_id_loss(batch)
                 + self.mass_pin_loss(batch.q[:PIN_ROWS]))
+        if self.cfg.mass_prior_weight:
+            loss = loss + self.cfg.mass_prior_weight * self.prior_pin_loss(batch.q[:PIN_ROWS])
+        return loss
 
 
 #: physical normalisation of lnn_contact's foot features: height above the floor of the foot centre

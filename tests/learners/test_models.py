@@ -24,6 +24,7 @@ from learners.models import (
 )
 from learners.models.bench import bench_dynamics
 from learners.models.toy import DoublePendulum, Pendulum, make_transitions, simulate
+from learners.registry import GO1_ONLY
 
 
 @contextlib.contextmanager
@@ -82,7 +83,7 @@ def test_make_model_unknown_variant_and_config_coercion():
     assert make_model("lnn_fd", {"n_q": 3, "n_u": 1, "hidden": (8,)}).n_q == 3
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", [v for v in VARIANTS if v not in GO1_ONLY])
 @pytest.mark.parametrize("horizon", [0, 1, 5])
 def test_rollout_shapes(variant, horizon):
     cfg = LNNConfig(n_q=5, n_u=3, hidden=(16, 16), force_hidden=(8,))
@@ -324,5 +325,5 @@ def test_bench_smoke():
     summary = rows[-1]
     assert "ratio_lnn_fd_to_bnn" in summary and summary["ratio_lnn_fd_to_bnn"] > 0
     per = rows[:-1]
-    assert {r["variant"] for r in per} == set(VARIANTS)
+    assert {r["variant"] for r in per} == set(VARIANTS) - set(GO1_ONLY)
     assert all(r["samples_per_s"] > 0 and r["latency_ms"] > 0 for r in per)

@@ -257,3 +257,22 @@ def test_ood_mass_check_reports_the_prior_at_init():
     for pose in ("crouched", "leg_lifted", "large_roll"):
         assert out[f"ood_{pose}_mass_rel_frob"] == pytest.approx(out[f"ood_{pose}_prior_rel_frob"], abs=1e-5)
     assert out["ood_crouched_prior_rel_frob_joints"] > 0.05
+
+
+def test_prior_pin_loss_zero_at_init_and_in_the_fd_loss():
+    model = _scaled_model()
+    q, qd, u = _go1_states(8)
+    assert float(model.prior_pin_loss(q).detach()) < 1e-10
+    with torch.no_grad():
+        model.head.weight.normal_(0.0, 0.1)
+    pin = float(model.prior_pin_loss(q).detach())
+    assert pin > 1e-4
+    from dataclasses import replace
+
+    from learners.models.base import DynamicsBatch
+
+    batch = DynamicsBatch(q, qd, u, q + 0.02 * qd, qd)
+    pinned = type(model)(replace(model.cfg, mass_prior_weight=2.0)).to(F64)
+    pinned.load_state_dict(model.state_dict())
+    torch.testing.assert_close(pinned.loss(batch) - model.loss(batch),
+                               2.0 * model.prior_pin_loss(q[:32]), rtol=1e-9, atol=1e-12)
