@@ -17,6 +17,7 @@ import torch
 
 from learners.dataset import load_columns, save_columns
 from learners.learn import LearnConfig, main, run
+from learners.registry import LEARN_VARIANTS
 from learners.store import load_checkpoint, versions
 from tests.go1_data import columns_from_env, write_mcap
 
@@ -82,8 +83,7 @@ def test_rollout_loss_training(archive: Path, tmp_path: Path, capsys) -> None:
 def test_learn_all_variants(archive: Path, tmp_path: Path) -> None:
     paths = run(LearnConfig(archive=archive, all=True, checkpoints=tmp_path, steps=2, dreamer_steps=3, eval_every=1,
                             hidden=16, batch_size=32, progress=False))
-    assert sorted(p.parent.name for p in paths) == sorted(
-        ["bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "estimator", "actuator", "dreamer"])
+    assert sorted(p.parent.name for p in paths) == sorted(LEARN_VARIANTS)
     for p in paths:
         ck = load_checkpoint(p)
         ck.build()
