@@ -304,9 +304,17 @@ def physics_checks(model: Any, ds: OfflineDataset, n_states: int) -> dict[str, f
         d = float(a.norm() * b.norm())
         return float((a * b).sum()) / d if d > 0 else float("nan")
 
+    from learners.models.go1_physics import nominal_mass_matrix
+
+    M0 = torch.as_tensor(nominal_mass_matrix()).expand_as(M_true)
+    rel0 = (M0 - M_true).flatten(1).norm(dim=1) / M_true.flatten(1).norm(dim=1)
+    rel0_j = ((M0[:, 6:, 6:] - M_true[:, 6:, 6:]).flatten(1).norm(dim=1)
+              / M_true[:, 6:, 6:].flatten(1).norm(dim=1))
     return {
         "mass_rel_frob": float(rel.mean()),
         "mass_rel_frob_joints": float(rel_j.mean()),
+        "prior_rel_frob": float(rel0.mean()),
+        "prior_rel_frob_joints": float(rel0_j.mean()),
         "spd_fraction": float((eig[:, 0] > 0).double().mean()),
         "min_eig": float(eig[:, 0].min()),
         "energy_residual_rms": float((de_model - work).square().mean().sqrt()),
