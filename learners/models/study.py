@@ -52,7 +52,8 @@ def _train_with_overrides(cfg: LearnConfig, variant: str, ds: OfflineDataset, ct
 
     torch.manual_seed(cfg.seed)
     t0 = time.monotonic()
-    model_cfg = dataclasses.replace(default_config(variant, cfg.hidden), **overrides)
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    model_cfg = dataclasses.replace(default_config(variant, cfg.hidden), **fields)
     task = DynamicsTask(variant, ds, model_cfg=model_cfg)
     torch.manual_seed(cfg.seed * 1000)
     trainer = Trainer(task, ds, _train_config(cfg, variant), ctx)
