@@ -65,5 +65,6 @@ def tables(path: Path, title: str) -> str:
 
 
 if __name__ == "__main__":
-    names = ["main run", "M-prior pin (mass_prior_weight = 1)"]
+    names = ["main run", "M-prior pin (mass_prior_weight = 1)", "8-step rollout fine-tuning (300 steps, lr 1e-4)",
+             "F_theta 128x128 ablation"]
     print("\n\n".join(tables(Path(p), names[i] if i < len(names) else p) for i, p in enumerate(sys.argv[1:])))
