@@ -66,5 +66,5 @@ def tables(path: Path, title: str) -> str:
 
 if __name__ == "__main__":
     names = ["main run", "M-prior pin (mass_prior_weight = 1)", "8-step rollout fine-tuning (300 steps, lr 1e-4)",
-             "F_theta 128x128 ablation"]
+             "F_theta 128x128 ablation", "3000 steps (bnn, lnn_fd)"]
     print("\n\n".join(tables(Path(p), names[i] if i < len(names) else p) for i, p in enumerate(sys.argv[1:])))
