@@ -36,7 +36,7 @@ from pipeline.errors import UserError
 from pipeline.provenance import git_rev
 
 FIGURES = ("dynamics_loss.png", "prediction_error.png", "controller_hz.png", "sample_efficiency.png",
-           "planner_tracking.png")
+           "planner_tracking.png", "push_survival.png", "command_survival.png")
 """Every figure the report can draw (written only when it has data)."""
 
 
@@ -219,6 +219,38 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def _disturbance_section(eval_dir: Path, kstep: list[dict[str, Any]], out: Path) -> tuple[list[str], dict[str, bool]]:
+    """Markdown and figures of ``loco eval-push`` (``push.json``: kicks, ``command.json``: command jumps),
+    with the rank correlation of survival and the 25-step open-loop state error when both exist."""
+    from planners import push_report
+
+    md: list[str] = []
+    drawn = {"push_survival.png": False, "command_survival.png": False}
+    errors: dict[str, float] = {}
+    for v in sorted({r["variant"] for r in kstep}):
+        vals = [r["state_err"] for r in kstep if r["variant"] == v and r["k"] == 25 and "state_err" in r]
+        if vals:
+            errors[v] = float(np.mean(vals))
+    for file, fig, title in (("push.json", "push_survival.png", "Push recovery (sideways kicks while walking)"),
+                             ("command.json", "command_survival.png", "Sudden command changes")):
+        path = eval_dir / file
+        if not path.is_file():
+            continue
+        try:
+            rows = push_report.load_rows(path)
+        except (ValueError, json.JSONDecodeError) as err:
+            raise UserError(f"{path}: unreadable eval-push rows ({err})") from None
+        if not rows:
+            continue
+        push_report.survival_figure(rows, out / fig)
+        drawn[fig] = True
+        md += ["", f"## {title} (`loco eval-push`)", "", push_report.markdown_table(rows), ""]
+        if errors:
+            rc = push_report.rank_correlation(rows, errors)
+            md.append(f"Rank correlation of survival with the 25-step open-loop state error: {json.dumps(rc)}")
+    return md, drawn
+
+
 def build_report(run: Path, out: Path) -> dict[str, Any]:
     """Write ``report.md`` and the figures; returns a summary with the figure list and key numbers."""
     if not run.is_dir():
@@ -308,6 +340,9 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
     if comps:
         md += ["", "Components used:", "", _table(["variant", "dynamics", "actuator", "reward", "warm start", "state"],
                                                   comps)]
+    disturbance, drawn_push = _disturbance_section(run / "eval", ev.get("kstep", []), out)
+    md += disturbance
+    figures.update(drawn_push)
     md += ["", "## Figures", ""]
     for name, drawn in figures.items():
         md.append(f"![{name}]({name})" if drawn else f"- {name}: no data for this figure in this run")
@@ -316,7 +351,8 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
     tmp.write_text("\n".join(md))
     tmp.replace(out / "report.md")
     sections = {"data": bool(accounts), "dynamics": bool(kstep), "physics": bool(physics), "claims": bool(claims),
-                "training_curves": figures["dynamics_loss.png"], "planner": bool(plans)}
+                "training_curves": figures["dynamics_loss.png"], "planner": bool(plans),
+                "push": figures["push_survival.png"]}
     return {"report": str(out / "report.md"), "figures": [n for n, d in figures.items() if d],
             "missing": [n for n, d in figures.items() if not d], "sections": sections,
             "missing_sections": [n for n, ok in sections.items() if not ok],

@@ -60,3 +60,30 @@ def test_report_on_missing_dir_is_user_error(tmp_path: Path) -> None:
 def test_fmt() -> None:
     assert fmt(float("nan"), 0.0, 0) == "n/a"
     assert fmt(1.23456, 0.1, 3) == "1.23 ± 0.1 (n=3)"
+
+
+def test_report_carries_the_push_evaluation_with_its_rank_correlation(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    ev = json.loads((run / "eval" / "eval.json").read_text())
+    ev["kstep"] += [{"variant": v, "seed": 0, "k": 25, "base_pos_err": 0.1, "state_err": e}
+                    for v, e in (("bnn", 0.7), ("lnn_fd", 1.5), ("lnn_id", 10.0))]
+    (run / "eval" / "eval.json").write_text(json.dumps(ev))
+    rows = [{"controller": c, "kick": k, "survival": s, "survival_std": 0.1, "n": 21, "rmse_after": 0.4,
+             "median_hz": 70.0}
+            for c, base in (("expert", 0.9), ("bnn", 0.8), ("lnn_fd", 0.6), ("lnn_id", 0.3))
+            for k, s in ((0.7, base), (1.0, base / 3))]
+    (run / "eval" / "push.json").write_text(json.dumps(rows))
+    summary = build_report(run, run / "report")
+    assert "push_survival.png" in summary["figures"] and summary["sections"]["push"]
+    assert (run / "report" / "push_survival.png").read_bytes().startswith(b"\x89PNG")
+    md = (run / "report" / "report.md").read_text()
+    assert "## Push recovery" in md and "| lnn_id | 1.00 | 0.10 ± 0.10 | 21 |" in md
+    # lower open-loop error, higher survival, for all three learned variants: rho = -1
+    assert '"spearman_rho": -1.0' in md
+    (run / "eval" / "push.json").write_text("[{\"kick\": 1}]")
+    import pytest
+
+    from pipeline.errors import UserError
+
+    with pytest.raises(UserError, match="unreadable eval-push rows"):
+        build_report(run, run / "report")
