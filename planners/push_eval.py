@@ -30,15 +30,19 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
+import tyro
+from tyro.conf import Positional
 
+from learners.registry import PlanVariant
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
+from pipeline.runfolder import sub
 from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
 from planners.controller import Controller, obs_config_for
@@ -47,15 +51,18 @@ from planners.mppi import MPPIConfig
 from planners.world import Bootstrap
 
 Task = Literal["push", "command"]
-ControllerName = Literal["expert", "policy", "oracle", "bnn", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com"]
+ControllerName = PlanVariant
 
 
 @dataclass(frozen=True)
 class PushEvalConfig:
     """``loco eval-push``: survival and tracking after lateral kicks (or command jumps) per controller."""
 
-    checkpoints: Path = Path("checkpoints")
-    """Checkpoint root (``<root>/<variant>/<version>/``, the expert included)."""
+    run: Annotated[Positional[Path | None], tyro.conf.arg(metavar="RUN")] = None
+    """The run folder ``runs/<id>``: checkpoints from ``<run>/checkpoints``, rows to ``<run>/eval``."""
+    checkpoints: Path | None = None
+    """Checkpoint root (``<root>/<variant>/<version>/``; default ``<run>/checkpoints``, else ``checkpoints``);
+    the shipped expert is used when the root has none."""
     controllers: tuple[ControllerName, ...] = ("expert", "policy", "oracle", "bnn", "lnn_fd")
     """Controllers to evaluate: ``expert``, ``policy`` (π_θ alone), ``oracle`` or a dynamics variant."""
     task: Task = "push"
@@ -91,7 +98,7 @@ class PushEvalConfig:
     privileged: bool = False
     """Plan from the true state instead of the estimator's."""
     out: Path | None = None
-    """Directory for ``push.json`` / ``command.json`` (a run's ``eval/``)."""
+    """Directory for ``push.json`` / ``command.json`` (default ``<run>/eval`` with a run folder; none: stdout only)."""
     append: bool = True
     """Keep rows of other controllers already in the output file (same task)."""
     threads: int = 1
@@ -189,9 +196,10 @@ def _mppi(cfg: PushEvalConfig, name: str, seed: int) -> MPPIConfig:
 
 def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True) -> list[dict[str, Any]]:
     """Rows (one per magnitude) for controller ``name``; trials round-robin over ``cfg.seeds`` groups."""
-    source = LocalSource(cfg.checkpoints) if cfg.checkpoints.is_dir() else None
+    root = cfg.checkpoints or Path("checkpoints")
+    source = LocalSource(root) if root.is_dir() else None
     if source is None and name != "oracle":
-        raise UserError(f"no checkpoint directory at {cfg.checkpoints}")
+        raise UserError(f"no checkpoint directory at {root}")
     comps = load_components(name, source, want_estimator=not cfg.privileged)
     label = name + (cfg.label if name in DYNAMICS else "")
     rows = []
@@ -246,9 +254,18 @@ def run(cfg: PushEvalConfig) -> list[dict[str, Any]]:
     return rows
 
 
+def with_run_folder(cfg: PushEvalConfig) -> PushEvalConfig:
+    """Fill the run-folder defaults: ``<run>/checkpoints`` and ``<run>/eval``."""
+    if cfg.run is None:
+        return replace(cfg, checkpoints=cfg.checkpoints or Path("checkpoints"))
+    if not cfg.run.is_dir():
+        raise UserError(f"{cfg.run}: not a run folder")
+    return replace(cfg, checkpoints=cfg.checkpoints or sub(cfg.run, "checkpoints"), out=cfg.out or sub(cfg.run, "eval"))
+
+
 @entry_point("loco eval-push")
 def main(argv: list[str]) -> int:
     """``loco eval-push [options]``: JSON line per row on stdout."""
-    cfg = parse(PushEvalConfig, argv, "loco eval-push", description=__doc__.split("\n\n")[0])
+    cfg = with_run_folder(parse(PushEvalConfig, argv, "loco eval-push", description=__doc__.split("\n\n")[0]))
     run(cfg)
     return 0

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main as loco
+from pipeline.errors import UserError
 from planners.push_eval import PushEvalConfig, Trial, disturbance, run, summarise
 
 
@@ -74,3 +75,15 @@ def test_rank_correlation_of_survival_and_error() -> None:
     out = rank_correlation(rows, {"a": 0.1, "b": 0.2, "c": 0.9})
     assert out["variants"] == ["a", "b", "c"] and out["spearman_rho"] == pytest.approx(-1.0)
     assert np.isnan(rank_correlation(rows, {"a": 0.1, "b": 0.2})["spearman_rho"])
+
+
+def test_eval_push_takes_the_run_folder(tmp_path: Path) -> None:
+    from planners.push_eval import PushEvalConfig, with_run_folder
+
+    run = tmp_path / "runs" / "r1"
+    run.mkdir(parents=True)
+    cfg = with_run_folder(PushEvalConfig(run=run))
+    assert cfg.checkpoints == run / "checkpoints" and cfg.out == run / "eval"
+    assert with_run_folder(PushEvalConfig()).checkpoints == Path("checkpoints")
+    with pytest.raises(UserError, match="not a run folder"):
+        with_run_folder(PushEvalConfig(run=tmp_path / "nope"))
