@@ -1,6 +1,7 @@
 """`loco demo --scale smoke` end to end: archive, checkpoints, report with figures, .rrd traces."""
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -42,7 +43,11 @@ def test_smoke_demo_end_to_end(tmp_path: Path) -> None:
     planner_rows = [line for line in text.splitlines() if line.startswith("| lnn_fd | realtime")]
     assert planner_rows
     cells = [c.strip() for c in planner_rows[0].strip("|").split("|")]
-    assert all(float(c) >= 0 for c in cells[3:])
+    # rmse_lin_vel_xy, rmse_yaw_rate, fall_rate, return_mean, median/p25/p75/min/max Hz: all finite numbers;
+    # everything but the return (penalties and falls can make it negative) is >= 0
+    values = [float(c) for c in cells[3:]]
+    assert len(values) == 9 and all(math.isfinite(v) for v in values)
+    assert all(v >= 0 for i, v in enumerate(values) if i != 3)
     # the traces open with Rerun's own reader and hold the robot, plan and plots
     assert len(summary["traces"]) == len(PLAN_VARIANTS)
     entities = read_entities(run / "plan" / "lnn_fd.rrd")
