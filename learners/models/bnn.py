@@ -57,8 +57,8 @@ class BNN(DynamicsModel):
 
     variant = "bnn"
 
-    def __init__(self, cfg: BNNConfig) -> None:
-        super().__init__()
+    def _set_sizes(self, cfg: BNNConfig) -> tuple[int, tuple[int, ...]]:
+        """Sizes, dt and the trunk's q-feature index from ``cfg``; returns ``(n_q, feature index)``."""
         self.cfg = cfg
         self.n_q = n = cfg.n_q
         self.n_u = cfg.n_u
@@ -66,6 +66,11 @@ class BNN(DynamicsModel):
         idx = tuple(range(n)) if cfg.q_feature_index is None else tuple(cfg.q_feature_index)
         self._all_features = idx == tuple(range(n))
         self.register_buffer("feat_idx", torch.tensor(idx, dtype=torch.long), persistent=False)
+        return n, idx
+
+    def __init__(self, cfg: BNNConfig) -> None:
+        super().__init__()
+        n, idx = self._set_sizes(cfg)
         d_in = len(idx) + n + cfg.n_u
         # normalisation (folded into the first/last layer): input over the concatenated
         # (q-features, qd, u), output over (dq, dqd); buffers net.in_mean/in_std/out_mean/out_std
@@ -125,13 +130,7 @@ class BNNSI(BNN):
 
     def __init__(self, cfg: BNNConfig) -> None:
         DynamicsModel.__init__(self)
-        self.cfg = cfg
-        self.n_q = n = cfg.n_q
-        self.n_u = cfg.n_u
-        self.dt = float(cfg.dt)
-        idx = tuple(range(n)) if cfg.q_feature_index is None else tuple(cfg.q_feature_index)
-        self._all_features = idx == tuple(range(n))
-        self.register_buffer("feat_idx", torch.tensor(idx, dtype=torch.long), persistent=False)
+        n, idx = self._set_sizes(cfg)
         self.net = MLP(len(idx) + n + cfg.n_u, cfg.hidden, n, cfg.activation, in_norm=True, out_norm=True)
         self.register_buffer("q_scale", torch.ones(n))
         self.register_buffer("qd_scale", torch.ones(n))
