@@ -313,6 +313,13 @@ class SegmentWriter:
             self._check_usable()
             return self._maybe_flush_locked()
 
+    @property
+    def unflushed_bytes(self) -> int:
+        """Bytes written since the file last grew (the open chunk, an estimate): 0 when every message
+        so far is on the OS's side, where a SIGKILL of this process cannot lose it."""
+        segment = self._segment
+        return 0 if segment is None else segment.pending
+
     def flush(self) -> None:
         """Close the open chunk now and hand everything to the OS (no fsync)."""
         with self._lock:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -100,6 +101,16 @@ class CollectorState:
     replayed: int = 0
     ack_at: float = 0.0
     acks: int = 0
+    marks: deque[tuple[int, int]] = field(default_factory=deque)
+    """(write-stage ticket, ``seen.prefix`` after that batch), oldest first, for batches not yet durable."""
+    durable_prefix: int = -1
+    """Highest seq up to which every batch is on the OS's side (restored from disk, or flushed)."""
+
+    def durable(self, ticket: int) -> int:
+        """``durable_prefix`` once every write up to ``ticket`` is durable (pops the marks it covers)."""
+        while self.marks and self.marks[0][0] <= ticket:
+            self.durable_prefix = max(self.durable_prefix, self.marks.popleft()[1])
+        return self.durable_prefix
 
     @property
     def last_seq(self) -> int:

@@ -143,6 +143,7 @@ class Recorder:
             if report.error:
                 self._error(f"restored from damaged segment: {report.summary_line()}")
         for state in self.collectors.values():  # gone until a liveliness token says otherwise
+            state.durable_prefix = state.seen.prefix  # read back from disk
             if not state.stopped:
                 state.presumed_lost = state.lost = True
                 state.lost_since = time.monotonic()
@@ -178,8 +179,11 @@ class Recorder:
             state.duplicates += 1
             return
         recovered = replayed or seq < state.seen.max or header.created_unix_ns < self.subscribed_ns
-        self.stage.submit("write_batch", collector_id, seq, payload, recv_ns, header.created_unix_ns)
+        ticket = self.stage.submit("write_batch", collector_id, seq, payload, recv_ns, header.created_unix_ns)
+        before = state.seen.prefix
         state.seen.add(seq)
+        if state.seen.prefix != before:  # what a progress ack may confirm once this write is durable
+            state.marks.append((ticket, state.seen.prefix))
         state.transitions += batch.num_rows
         if recovered:
             state.recovered += 1
@@ -367,21 +371,33 @@ class Recorder:
     def _send_acks(self, now: float, force: bool = False) -> None:
         """Confirm to each complete stopped collector that it may go (``loco/<run>/ack/<collector>``),
         and tell each running one up to which seq it holds every batch (``{"have": n}``: batches up to
-        there that fall out of the collector's replay ring need not go to its spool).
+        there that fall out of the collector's replay ring need not go to its spool). ``have`` counts
+        only batches the writer has handed to the OS (:attr:`WriteStage.durable`), so a recorder
+        SIGKILLed after a progress ack still has every batch it confirmed on disk.
+
+        The final confirmation waits for the collector's last batch to be durable too: a collector
+        that is complete but whose tail is still in the open chunk makes this call submit a flush, and
+        the next call (0.25 s later) confirms it.
 
         Repeated every 0.5 s (it is a best-effort put): the collector lingers, its cache and replay
         queryable still up, until one arrives or its ``--linger-s`` runs out.
         """
+        flush_asked = False
         for collector_id, state in self.collectors.items():
             if not state.alive or (now < state.ack_at and not force):
                 continue
             if self._complete(state):
+                if state.durable(self.stage.durable) < state.last_seq:
+                    if not flush_asked:  # its tail is in the open chunk: flush now, confirm on the next tick
+                        self.stage.submit("flush")
+                        flush_asked = True
+                    continue
                 state.ack_at = now + 0.5
                 state.acks += 1
                 payload = json.dumps({"last_seq": state.last_seq}).encode()
-            elif not state.stopped and state.seen.prefix >= 0:  # progress: what its spool need not keep
+            elif not state.stopped and state.durable(self.stage.durable) >= 0:  # what its spool need not keep
                 state.ack_at = now + 0.5
-                payload = json.dumps({"have": state.seen.prefix}).encode()
+                payload = json.dumps({"have": state.durable_prefix}).encode()
             else:
                 continue
             self._replays.put(("put", ack_key(self.cfg.run_id, collector_id), payload))

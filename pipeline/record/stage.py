@@ -31,25 +31,38 @@ class WriteStage:
     Compression, CRCs and file writes release the GIL, so writing overlaps with receiving and
     validating the next batches. A write error stops the stage; :attr:`error` holds it and
     :meth:`submit` raises it.
+
+    Every call gets a ticket (:meth:`submit` returns it, counting from 1). :attr:`durable` is the
+    highest ticket whose call, and every call before it, has reached the OS: set after a call that
+    leaves the writer with nothing buffered (``writer.unflushed_bytes == 0``: the chunk was flushed,
+    the segment rotated or closed). Progress acks are gated on it, so a recorder killed after an
+    ack has the acknowledged batches in its files.
     """
 
     def __init__(self, writer: Any, size: int) -> None:
         self.writer = writer
-        self.queue: queue.Queue[tuple[str, tuple[Any, ...]] | None] = queue.Queue(maxsize=max(1, size))
+        self.queue: queue.Queue[tuple[int, str, tuple[Any, ...]] | None] = queue.Queue(maxsize=max(1, size))
+        self.submitted = 0
+        """Tickets handed out (the last :meth:`submit`'s); only the submitting thread writes it."""
+        self.durable = 0
+        """Highest ticket known to be on the OS's side; only the writer thread writes it."""
+        self.done = 0
+        """Last ticket the writer thread ran (in order, so every earlier one ran too)."""
         self.error: BaseException | None = None
         self.first_batch: float | None = None
         self.last_batch: float | None = None
         self.thread = threading.Thread(target=self._loop, name="mcap-writer", daemon=True)
         self.thread.start()
 
-    def submit(self, method: str, *args: Any) -> None:
-        """Queue ``writer.<method>(*args)`` (blocks while the stage is full)."""
+    def submit(self, method: str, *args: Any) -> int:
+        """Queue ``writer.<method>(*args)`` (blocks while the stage is full); returns its ticket."""
         while True:
             if self.error is not None:
                 raise self.error
             try:
-                self.queue.put((method, args), timeout=0.1)
-                return
+                self.queue.put((self.submitted + 1, method, args), timeout=0.1)
+                self.submitted += 1
+                return self.submitted
             except queue.Full:
                 continue
 
@@ -58,9 +71,12 @@ class WriteStage:
             op = self.queue.get()
             if op is None:
                 return
-            method, args = op
+            ticket, method, args = op
             try:
                 getattr(self.writer, method)(*args)
+                if self.writer.unflushed_bytes == 0:
+                    self.durable = ticket
+                self.done = ticket
                 if method == "write_batch":
                     self.last_batch = time.perf_counter()
                     if self.first_batch is None:

@@ -28,18 +28,85 @@ def _acks(recorder, progress: list | None = None) -> list[tuple[str, int]]:
     return out
 
 
-def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> None:
-    from pipeline.record import RecordConfig, Recorder
+def _payload(collector_id: str, seq: int) -> bytes:
+    """A real, schema-valid transition batch (2 zero rows) from ``collector_id``."""
+    from schemas.transition import BatchHeader, allocate_columns, encode_columns
 
-    recorder = Recorder(RecordConfig(run_id="h", out=tmp_path, until_collectors_stop=2))
+    header = BatchHeader(run_id="h", collector_id=collector_id, seq=seq, obs_dim=4, policy_id="scripted",
+                         created_unix_ns=time.time_ns(), reward_terms=("r",))
+    return encode_columns(header, allocate_columns(2, 4, 1))
+
+
+def _staged_recorder(tmp_path: Path, flush_s: float, **kw):
+    """A recorder with its real writer thread (what ``run()`` builds), not yet listening."""
+    from pipeline.archive.writer import SegmentWriter, WriterConfig
+    from pipeline.record import RecordConfig, Recorder
+    from pipeline.record.stage import WriteStage
+
+    recorder = Recorder(RecordConfig(run_id="h", out=tmp_path, **kw))
+    recorder.run_dir.mkdir(parents=True)
+    writer = SegmentWriter(recorder.run_dir, "h", WriterConfig(flush_interval_s=flush_s, rotate_s=3600.0,
+                                                               attach_mjcf=False))
+    recorder.stage = WriteStage(writer, 16)
+    return recorder
+
+
+def _settle(stage, timeout: float = 5.0) -> None:
+    """Wait until the writer thread has run every call submitted so far."""
+    t0 = time.monotonic()
+    while stage.done < stage.submitted:
+        assert time.monotonic() - t0 < timeout and stage.error is None
+        time.sleep(0.01)
+
+
+def test_progress_acks_confirm_only_batches_the_writer_handed_to_the_os(tmp_path: Path) -> None:
+    """A recorder SIGKILLed right after an ack must have every batch it confirmed in its file: batches
+    still in the writer's open chunk are not confirmed (progress or final); after the flush they are."""
+    recorder = _staged_recorder(tmp_path, flush_s=3600.0)
+    recorder._on_alive("loco/h/alive/c0", True)
+    for seq in (0, 1, 2):
+        recorder._on_tx("loco/h/tx/c0", _payload("c0", seq), time.time_ns())
+    _settle(recorder.stage)
+    state = recorder.collectors["c0"]
+    assert state.seen.prefix == 2 and recorder.stage.writer.unflushed_bytes > 0
+    progress: list = []
+    recorder._send_acks(time.monotonic())
+    assert _acks(recorder, progress) == [] and progress == []  # all 3 are in the open chunk: none confirmed
+    recorder.stage.submit("flush")
+    _settle(recorder.stage)
+    assert recorder.stage.durable == recorder.stage.submitted
+    recorder._send_acks(time.monotonic() + 1.0)
+    assert _acks(recorder, progress) == [] and progress == [(ack_key("h", "c0"), 2)]
+    recorder._on_tx("loco/h/tx/c0", _payload("c0", 3), time.time_ns())  # seq 3 arrives after the flush
+    _settle(recorder.stage)
+    recorder._send_acks(time.monotonic() + 2.0)
+    assert _acks(recorder, progress) == [] and progress[-1] == (ack_key("h", "c0"), 2)  # still 2, not 3
+    state.stopped, state.stop_last_seq = True, 3  # its stop event: complete, but seq 3 is not durable
+    submitted = recorder.stage.submitted
+    recorder._send_acks(time.monotonic() + 3.0)
+    assert _acks(recorder) == [] and recorder.stage.submitted == submitted + 1  # no final ack; a flush asked
+    _settle(recorder.stage)
+    recorder._send_acks(time.monotonic() + 3.1)
+    assert _acks(recorder) == [(ack_key("h", "c0"), 3)]  # the next tick confirms it
+    recorder.stage.close()
+    from pipeline.archive.reader import open_run
+    from pipeline.record.recorder import peek_batch
+
+    seqs = sorted(peek_batch(m.data)[0] for _, info, m in open_run(recorder.run_dir).iter_raw() if info.kind == "tx")
+    assert seqs == [0, 1, 2, 3]
+
+
+def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> None:
+    recorder = _staged_recorder(tmp_path, flush_s=1e-6, until_collectors_stop=2)
     for cid in ("c0", "c1", "c2"):
         recorder._on_alive(f"loco/h/alive/{cid}", True)
-    c0, c1, c2 = (recorder.collectors[c] for c in ("c0", "c1", "c2"))
+    c0, c1 = (recorder.collectors[c] for c in ("c0", "c1"))
     for seq in (0, 1, 2):
-        c0.seen.add(seq)
+        recorder._on_tx("loco/h/tx/c0", _payload("c0", seq), time.time_ns())
     for seq in (0, 2):  # seq 1 missing
-        c1.seen.add(seq)
-    c2.seen.add(0)
+        recorder._on_tx("loco/h/tx/c1", _payload("c1", seq), time.time_ns())
+    recorder._on_tx("loco/h/tx/c2", _payload("c2", 0), time.time_ns())  # written and flushed at once (flush_s ~0)
+    _settle(recorder.stage)
     c0.stopped = c1.stopped = True
     c0.stop_last_seq = c1.stop_last_seq = 2
     now = time.monotonic()
@@ -49,7 +116,8 @@ def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> N
     assert progress == [(ack_key("h", "c2"), 0)]  # running c2: told it holds 0..0
     recorder._send_acks(now + 0.1)
     assert _acks(recorder) == []  # repeated every 0.5 s, not every tick
-    c1.seen.add(1)
+    recorder._on_tx("loco/h/tx/c1", _payload("c1", 1), time.time_ns())
+    _settle(recorder.stage)
     recorder._send_acks(now + 0.6)
     assert _acks(recorder) == [(ack_key("h", "c0"), 2), (ack_key("h", "c1"), 2)]
     recorder._on_alive("loco/h/alive/c0", False)  # gone: nobody to confirm to
