@@ -264,8 +264,9 @@ class CollectorBus:
         return max(self.have_seq, -1 if self.acked_seq is None else self.acked_seq)
 
     def unconfirmed(self) -> list[tuple[int, bytes]]:
-        """The ring's ``(seq, payload)`` that no final ack covers (what a spool must keep at exit; the
-        progress acks are not trusted here: the recorder may have died before flushing them)."""
+        """The ring's ``(seq, payload)`` that no final ack covers (what a spool must keep at exit). The
+        progress acks name only flushed batches, but a spool keeps the whole unconfirmed ring anyway:
+        it costs at most ``--cache-depth`` batches, which ``loco ingest`` de-duplicates."""
         acked = -1 if self.acked_seq is None else self.acked_seq
         with self._ring_lock:
             return [(seq, payload) for seq, payload in self._ring if seq > acked]
