@@ -808,12 +808,16 @@ class LagrangianDynamics(DynamicsModel):
         input of ``F_theta`` (zeros if omitted). Returns Shape (batch, n_q).
         """
         net, bias = self._terms(q, qd)
+        force = self.external_force(q, qd, u) if self.force is not None else None
+        return self._tau_from(net, bias, force, qdd)
+
+    def _tau_from(self, net: _Net, bias: Tensor, force: Tensor | None, qdd: Tensor) -> Tensor:
+        """:meth:`inverse_dynamics` from the network outputs ``net``, the bias force and ``F_theta``
+        (``None``: no F) at one (q, qd). Shapes (batch, n_q)."""
         v = self._lt_vec(net.packed, qdd.index_select(1, self.tril_rows))  # L^T qdd
         m_qdd = torch.mm(net.packed * v.index_select(1, self.tril_cols), self.sel_rows)  # L L^T qdd
         tau = m_qdd + self.eps_diag * qdd + bias
-        if self.force is not None:
-            tau = tau - self.external_force(q, qd, u)
-        return tau
+        return tau if force is None else tau - force
 
     def solve_mass(self, L: Tensor, rhs: Tensor, route: Solve | None = None) -> Tensor:
         """Solve ``(L L^T + eps*I) x = rhs`` for x. L Shape (batch, n, n), rhs Shape (batch, n).
@@ -880,6 +884,10 @@ class LagrangianDynamics(DynamicsModel):
         ``w = cfg.fd_q_weight`` (scales from ``set_normalization``: std of ``q_next - q`` and
         ``qd_next - qd``)."""
         q_next, qd_next = self.step(batch.q, batch.qd, batch.u)
+        return self._fd_error(q_next, qd_next, batch)
+
+    def _fd_error(self, q_next: Tensor, qd_next: Tensor, batch: DynamicsBatch) -> Tensor:
+        """:meth:`fd_loss` of predicted ``q_next, qd_next`` Shape (batch, n_q)."""
         eqd = (qd_next - batch.qd_next) / self.qd_scale
         loss = eqd.square().mean()
         if self.cfg.fd_q_weight:
@@ -916,7 +924,11 @@ class LagrangianDynamics(DynamicsModel):
         ``m = M0[0, 0]`` (only for a Go1 prior; zero otherwise). q Shape (batch, n_q) -> scalar."""
         if not self._scaled or self.n_q != 18:
             return q.new_zeros(())
-        M = self.mass_matrix(q)[:, :3, :3]
+        return self._mass_pin_of(self.mass_matrix(q))
+
+    def _mass_pin_of(self, M: Tensor) -> Tensor:
+        """:meth:`mass_pin_loss` of given mass matrices Shape (batch, n_q, n_q) (a Go1 prior)."""
+        M = M[:, :3, :3]
         m = self.mass_prior[0, 0]
         return ((M - m * torch.eye(3, dtype=M.dtype, device=M.device)) / m).square().mean()
 
@@ -924,8 +936,12 @@ class LagrangianDynamics(DynamicsModel):
         """``mean((D^-1/2 (M(q) - M0) D^-1/2)^2)`` with ``D = diag(M0)``: how far the learned mass
         matrix strays from the prior, every entry relative to its rows' and columns' inertia
         (dimensionless). q Shape (batch, n_q) -> scalar."""
+        return self._prior_pin_of(self.mass_matrix(q))
+
+    def _prior_pin_of(self, M: Tensor) -> Tensor:
+        """:meth:`prior_pin_loss` of given mass matrices Shape (batch, n_q, n_q)."""
         d = self.mass_prior.diagonal().rsqrt()
-        return ((self.mass_matrix(q) - self.mass_prior) * d.unsqueeze(1) * d.unsqueeze(0)).square().mean()
+        return ((M - self.mass_prior) * d.unsqueeze(1) * d.unsqueeze(0)).square().mean()
 
     def loss(self, batch: DynamicsBatch) -> Tensor:
         """Default training loss: :meth:`fd_loss`."""

@@ -29,7 +29,7 @@ from torch import Tensor
 
 from learners.models.base import DynamicsBatch
 from learners.models.kinematics import FootKinematics
-from learners.models.lagrangian import LagrangianDynamics, LNNConfig
+from learners.models.lagrangian import LagrangianDynamics, LNNConfig, id_residual_loss
 from learners.models.mlp import MLP
 
 #: Go1 full state: base z, roll, pitch and the 12 joints (physics does not depend on x, y, yaw).
@@ -87,10 +87,31 @@ class LNNID(LagrangianDynamics):
         """Scalar training loss of ``cfg.id_mode`` (dimensionless)."""
         if self.cfg.id_mode == "legacy":
             return self.id_loss(batch)
-        loss = (self.fd_loss(batch) + self.cfg.id_weight * self.physical_id_loss(batch)
-                + self.mass_pin_loss(batch.q[:PIN_ROWS]))
+        return self.joint_loss(batch)
+
+    def joint_loss(self, batch: DynamicsBatch) -> Tensor:
+        """``fd_loss + id_weight * physical_id_loss + mass_pin_loss(q[:PIN_ROWS])`` (+ the prior pin
+        when ``cfg.mass_prior_weight``), with one trunk / tangent / adjoint pass and one ``F_theta``
+        pass shared by all terms: the forward and inverse dynamics are both at the batch's (q, qd), and
+        the pins use the first ``PIN_ROWS`` rows of the same ``L(q)``. Same value as composing those
+        methods (which each re-run the network), at about half the cost."""
+        q, qd, u = batch.q, batch.qd, batch.u
+        net, bias = self._terms(q, qd)
+        force = self.external_force(q, qd, u) if self.force is not None else None
+        L = self._dense(net.padded)
+        rhs = self.actuation(u) - bias
+        if force is not None:
+            rhs = rhs + force
+        qd_next = qd + self.solve_mass(L, rhs) * self.dt
+        loss = self._fd_error(q + qd_next * self.dt, qd_next, batch)
+        tau = self._tau_from(net, bias, force, (batch.qd_next - qd) / self.dt)
+        resid = self.actuation(u) - tau
+        loss = loss + self.cfg.id_weight * id_residual_loss(resid, self.mass_prior.diagonal(), self.qd_scale / self.dt)
+        M = self._mass_from_factor(L[:PIN_ROWS])
+        if self._scaled and self.n_q == 18:
+            loss = loss + self._mass_pin_of(M)
         if self.cfg.mass_prior_weight:
-            loss = loss + self.cfg.mass_prior_weight * self.prior_pin_loss(batch.q[:PIN_ROWS])
+            loss = loss + self.cfg.mass_prior_weight * self._prior_pin_of(M)
         return loss
 
 

@@ -218,6 +218,38 @@ def test_lnn_id_joint_loss_mass_pin_and_gradients():
     assert float(model.mass_pin_loss(q)) > 1e-3
 
 
+@pytest.mark.parametrize("prior_weight", [0.0, 1.0])
+def test_lnn_id_shared_terms_loss_equals_the_composed_loss(prior_weight):
+    """lnn_id's joint loss shares one network pass between its terms; its value and gradients equal
+    ``fd_loss + id_weight * physical_id_loss + mass_pin_loss(q[:PIN_ROWS])`` (+ prior pin), each of
+    which runs the network itself, on a perturbed (non-initial) model and a batch larger than PIN_ROWS."""
+    import dataclasses
+
+    from learners.models.base import DynamicsBatch
+    from learners.models.lnn import PIN_ROWS
+
+    model = _scaled_model("lnn_id", randomise=0.05)
+    model.cfg = dataclasses.replace(model.cfg, mass_prior_weight=prior_weight)
+    with torch.no_grad():
+        model.force.layers[-1].weight.normal_(0.0, 0.1)
+    q, qd, u = _go1_states(3 * PIN_ROWS, seed=3)
+    batch = DynamicsBatch(q, qd, u, q + 0.02 * qd, qd + 0.05 * torch.randn_like(qd))
+    shared = model.loss(batch)
+    g_shared = torch.autograd.grad(shared, list(model.parameters()), allow_unused=True)
+    composed = (model.fd_loss(batch) + model.cfg.id_weight * model.physical_id_loss(batch)
+                + model.mass_pin_loss(q[:PIN_ROWS]))
+    if prior_weight:
+        composed = composed + prior_weight * model.prior_pin_loss(q[:PIN_ROWS])
+    g_comp = torch.autograd.grad(composed, list(model.parameters()), allow_unused=True)
+    assert float(model.mass_pin_loss(q[:PIN_ROWS])) > 1e-6  # every term is live
+    torch.testing.assert_close(shared, composed, rtol=1e-10, atol=0)
+    for a, b in zip(g_shared, g_comp):
+        if a is None or b is None:
+            assert a is None and b is None
+            continue
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-12)
+
+
 def test_bnn_si_zero_output_matches_bnn_and_uses_semi_implicit_euler():
     from learners.models.bnn import BNNSI
 
