@@ -52,8 +52,8 @@ from tyro.conf import Positional
 
 from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
 from learners.devices import check_device
-from learners.registry import DYNAMICS_VARIANTS as VARIANTS
-from learners.registry import LNN_FULL
+from learners.registry import EVAL_VARIANTS as VARIANTS
+from learners.registry import LNN_FULL, OBS_VARIANTS
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
 from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
@@ -82,7 +82,7 @@ class EvalConfig:
     max_windows: int = 256
     """Test windows per evaluation (evenly spread)."""
     physics_states: int = 128
-    """Test states for the mass-matrix and energy checks."""
+    """Test states for the mass-matrix and energy checks (0: skip the physics checks, OOD M(q) included)."""
     sample_efficiency: bool = False
     """Also measure error vs training-set size (training where no checkpoint exists)."""
     sizes: tuple[int, ...] = (1000, 10000, 100000)
@@ -181,7 +181,8 @@ def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str
     """Test windows in the heading frame of their first state.
 
     Returns dict with ``q, qd`` Shape (W, horizon+1, 18) (index 0 = start state), ``u`` (W, horizon, 12),
-    ``com`` (W, horizon+1, 12), ``context`` (W, horizon, 36).
+    ``com`` (W, horizon+1, 12), ``context`` (W, horizon, 36), the logged observations ``obs``
+    (W, horizon+1, n_obs) (body-frame quantities: no frame change) and actions ``action`` (W, horizon, 12).
     """
     w = ds.windows("test", horizon, stride=max(1, horizon // 2), max_windows=max_windows)
     ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).double()
@@ -190,7 +191,52 @@ def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str
     from pipeline.sim.frames import com_canonical
 
     com = torch.as_tensor(com_canonical(q.numpy(), qd.numpy()))
-    return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double()}
+    obs = torch.cat([w["observation"][:, :1], w["next", "observation"]], dim=1).double()
+    return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double(),
+            "obs": obs, "action": w["action"].double()}
+
+
+@dataclass(frozen=True)
+class ObsScales:
+    """How ``obs_err`` is measured: the dynamic observation columns and their training-split scales."""
+
+    layout: Any
+    """The :class:`learners.obs_space.ObsLayout` of the archive."""
+    obs_std: torch.Tensor
+    """Shape (D,): std of each dynamic column over the training split (the k-step ``obs_err`` unit)."""
+    dobs_std: torch.Tensor
+    """Shape (D,): std of each dynamic column's one-step change (the one-step ``obs`` error unit)."""
+
+
+def obs_scales(ds: OfflineDataset) -> ObsScales:
+    """The archive's observation layout (checked against the logged states) and the scales of its
+    dynamic columns on the training split."""
+    from learners.models.base import _std_floor
+    from learners.obs_space import infer_layout
+
+    tr = ds.split("train")
+    lay = infer_layout(tr["observation"][:4096], tr["state"][:4096])
+    idx = list(lay.dynamic)
+    o, on = tr["observation"].double()[:, idx], tr["next", "observation"].double()[:, idx]
+    return ObsScales(lay, _std_floor(o.std(0)), _std_floor((on - o).std(0)))
+
+
+def _obs_rollout(model: Any, obs: torch.Tensor, action: torch.Tensor, exo: tuple[int, ...]) -> torch.Tensor:
+    """``bnn_obs`` open loop from ``obs[:, 0]`` with the logged actions; the exogenous columns (command,
+    gait clock) are fed from the log after every step. A row that turns non-finite or > 1e3 is NaN
+    from then on. obs (W, H+1, n_obs), action (W, H, 12) -> (W, H, n_obs)."""
+    W, H = action.shape[:2]
+    out = obs.new_full((W, H, obs.shape[2]), float("nan"))
+    o = obs[:, 0]
+    alive = torch.ones(W, dtype=torch.bool)
+    cols = list(exo)
+    for t in range(H):
+        o = model(o, action[:, t]).clone()
+        o[:, cols] = obs[:, t + 1, cols]
+        alive &= torch.isfinite(o).all(1) & (o.abs().amax(1) < 1e3)
+        out[alive, t] = o[alive]
+        o = torch.where(alive.unsqueeze(1), o, obs[:, t + 1])  # dead rows: keep the arithmetic finite
+    return out
 
 
 def state_scales(ds: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
@@ -204,10 +250,15 @@ def state_scales(ds: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def kstep_errors(model: Any, variant: str, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
-                 q_std: torch.Tensor, qd_std: torch.Tensor) -> list[dict[str, float]]:
+                 q_std: torch.Tensor, qd_std: torch.Tensor, obs: ObsScales | None = None) -> list[dict[str, float]]:
     """Errors at each k in ``horizons`` (rows with k, base_pos_err, base_rot_err, joint_rmse, state_err,
-    diverged)."""
+    diverged, and with ``obs`` also ``obs_err``: the RMS over the dynamic observation columns of
+    ``(pred - logged) / obs_std``, state models through :func:`learners.obs_space.obs_from_state`).
+    ``bnn_obs`` has only ``joint_rmse`` (its joint columns are the joint angles minus nominal) and
+    ``obs_err``."""
     model = model.double()
+    if variant in OBS_VARIANTS:
+        return _obs_kstep(model, win, horizons, obs)
     with torch.no_grad():
         if variant == "lnn_com":
             x = win["com"]
@@ -236,16 +287,78 @@ def kstep_errors(model: Any, variant: str, win: dict[str, torch.Tensor], horizon
                 dq[:, 5] = torch.as_tensor(wrap_angle(dq[:, 5].numpy()))
                 z = torch.cat([dq / q_std.double(), (ad - bd) / qd_std.double()], 1)
                 row["state_err"] = float(z.square().mean().sqrt())
+            if obs is not None:
+                row["obs_err"] = float("nan")
+                if variant != "lnn_com":
+                    from learners.obs_space import obs_from_state
+
+                    true_o = win["obs"][:, k][ok][:, list(obs.layout.dynamic)]
+                    z = (obs_from_state(a, ad, obs.layout) - true_o) / obs.obs_std
+                    row["obs_err"] = float(z.square().mean().sqrt())
         else:
             row.update(base_pos_err=float("nan"), base_rot_err=float("nan"), joint_rmse=float("nan"),
                        state_err=float("nan"))
+            if obs is not None:
+                row["obs_err"] = float("nan")
+        rows.append(row)
+    return rows
+
+
+def _obs_kstep(model: Any, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
+               obs: ObsScales | None) -> list[dict[str, float]]:
+    """:func:`kstep_errors` of an observation model (``bnn_obs``)."""
+    if obs is None:
+        raise ValueError("an observation model needs the observation scales (obs_scales)")
+    with torch.no_grad():
+        pred = _obs_rollout(model, win["obs"], win["action"], obs.layout.exogenous)
+    idx = list(obs.layout.dynamic)
+    rows = []
+    for k in horizons:
+        if k > pred.shape[1]:
+            continue
+        p, t = pred[:, k - 1], win["obs"][:, k]
+        ok = torch.isfinite(p).all(1)
+        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok)),
+                                 "base_pos_err": float("nan"), "base_rot_err": float("nan"),
+                                 "state_err": float("nan"), "joint_rmse": float("nan"), "obs_err": float("nan")}
+        if ok.any():
+            row["joint_rmse"] = float((p[ok][:, :12] - t[ok][:, :12]).square().mean().sqrt())
+            row["obs_err"] = float(((p[ok][:, idx] - t[ok][:, idx]) / obs.obs_std).square().mean().sqrt())
         rows.append(row)
     return rows
 
 
 @torch.no_grad()
+def one_step_obs_error(model: Any, variant: str, ds: OfflineDataset, obs: ObsScales, split: str = "test",
+                       max_rows: int = 8192) -> float:
+    """One-step error on the dynamic observation columns, ``mean(((o' - o_next) / std(do))^2)`` (the
+    observation analogue of ``val_state_err``); state models through
+    :func:`learners.obs_space.obs_from_state`, NaN for ``lnn_com``."""
+    from learners.obs_space import obs_from_state
+
+    if variant == "lnn_com":
+        return float("nan")
+    td = ds.split(split)
+    n = int(td.batch_size[0])
+    if n > max_rows:
+        td = td[torch.linspace(0, n - 1, max_rows).round().long()]
+    idx = list(obs.layout.dynamic)
+    target = td["next", "observation"].double()[:, idx]
+    model = model.double()
+    if variant in OBS_VARIANTS:
+        pred = model(td["observation"].double(), td["action"].double())[:, idx]
+    else:
+        b = dynamics_batch(td, variant).to(torch.float64)
+        pred = obs_from_state(*model.step(b.q, b.qd, b.u), obs.layout)
+    return float(((pred - target) / obs.dobs_std).square().mean(1).mean())
+
+
+@torch.no_grad()
 def one_step_error(model: Any, variant: str, ds: OfflineDataset, split: str = "test", max_rows: int = 8192) -> float:
-    """One-step normalised next-state error (``val_state_err`` of :mod:`learners.train`) on a split."""
+    """One-step normalised next-state error (``val_state_err`` of :mod:`learners.train`) on a split
+    (NaN for an observation model, which has no state)."""
+    if variant in OBS_VARIANTS:
+        return float("nan")
     td = ds.split(split)
     n = int(td.batch_size[0])
     if n > max_rows:
@@ -263,8 +376,12 @@ def one_step_error(model: Any, variant: str, ds: OfflineDataset, split: str = "t
 
 
 def physics_checks(model: Any, ds: OfflineDataset, n_states: int) -> dict[str, float]:
-    """Mass-matrix error, SPD share and energy balance of a full-state LNN on test states."""
+    """Mass-matrix error, SPD share and energy balance of a full-state LNN on test states
+    (``n_states`` >= 1)."""
     import mujoco
+
+    if n_states < 1:
+        raise UserError(f"physics checks need at least one test state, got {n_states}")
 
     from pipeline.sim.scene import build_model
     from pipeline.sim.state import mass_matrix_q, q_to_qpos, qd_to_qvel
@@ -440,7 +557,8 @@ def exact_structure_check(ds: OfflineDataset, n_states: int = 2000) -> dict[str,
 
 
 def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], full: OfflineDataset,
-                      win: dict[str, torch.Tensor], q_std: torch.Tensor, qd_std: torch.Tensor) -> list[dict[str, Any]]:
+                      win: dict[str, torch.Tensor], q_std: torch.Tensor, qd_std: torch.Tensor,
+                      obs: ObsScales | None = None) -> list[dict[str, Any]]:
     """Test errors vs training-set size (one-step error and the k = min(25, max horizon) state error);
     trains where no ``--max-transitions`` checkpoint exists."""
     from learners.train import TrainConfig, Trainer, make_task
@@ -471,10 +589,13 @@ def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], ful
                     tr.run(cfg.se_steps, progress=False)
                     model, source = task.model.cpu().eval(), f"trained {cfg.se_steps} steps"
                 k = min(25, int(win["u"].shape[1]))
-                kk = kstep_errors(model, v, win, (k,), q_std, qd_std)
+                kk = kstep_errors(model, v, win, (k,), q_std, qd_std, obs)
                 rows.append({"variant": v, "seed": seed, "n_train": size, "source": source,
                              "test_one_step_err": one_step_error(model, v, full), "k": k,
                              "state_err_k": kk[0]["state_err"], "base_pos_err_k": kk[0]["base_pos_err"]})
+                if obs is not None:
+                    rows[-1]["test_one_step_obs_err"] = one_step_obs_error(model, v, full, obs)
+                    rows[-1]["obs_err_k"] = kk[0]["obs_err"]
                 print(json.dumps({"sample_efficiency": rows[-1]}), file=sys.stderr, flush=True)
     return rows
 
@@ -545,11 +666,13 @@ def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], k
     plt.close(fig)
     made.append("loss_curves.png")
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    for metric, ax in zip(("base_pos_err", "base_rot_err", "state_err"), axes):
+    with_obs = any("obs_err" in r for r in kstep)
+    metrics = ("base_pos_err", "base_rot_err", "state_err", *(("obs_err",) if with_obs else ()))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.4 * len(metrics), 4))
+    for metric, ax in zip(metrics, axes):
         by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
         for r in kstep:
-            by[r["variant"]][r["k"]].append(r[metric])
+            by[r["variant"]][r["k"]].append(r.get(metric, float("nan")))
         for v, d in by.items():
             ks = sorted(d)
             ys = [_mean(d[k]) for k in ks]
@@ -566,11 +689,13 @@ def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], k
     made.append("kstep_error.png")
 
     if se:
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-        for metric, ax in zip(("test_one_step_err", "state_err_k"), axes):
+        se_metrics = ("test_one_step_err", "state_err_k",
+                      *(("test_one_step_obs_err", "obs_err_k") if any("obs_err_k" in r for r in se) else ()))
+        fig, axes = plt.subplots(1, len(se_metrics), figsize=(5 * len(se_metrics), 4))
+        for metric, ax in zip(se_metrics, axes):
             by2: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
             for r in se:
-                by2[r["variant"]][r["n_train"]].append(r[metric])
+                by2[r["variant"]][r["n_train"]].append(r.get(metric, float("nan")))
             for v, d in by2.items():
                 ns = sorted(d)
                 ax.plot(ns, [_mean(d[n]) for n in ns], "o-", color=color(v), label=v)
@@ -604,8 +729,9 @@ def summarise(kstep: list[dict[str, Any]], physics: list[dict[str, Any]],
         if key in out["kstep"]:
             continue
         rows = [x for x in kstep if x["variant"] == r["variant"] and x["k"] == r["k"]]
-        out["kstep"][key] = {m: _mean_std([x[m] for x in rows])
-                             for m in ("state_err", "base_pos_err", "base_rot_err", "joint_rmse", "diverged")}
+        out["kstep"][key] = {m: _mean_std([x.get(m, float("nan")) for x in rows])
+                             for m in ("state_err", "base_pos_err", "base_rot_err", "joint_rmse", "diverged",
+                                       "obs_err")}
     for v in sorted({r["variant"] for r in physics}):
         rows = [x for x in physics if x["variant"] == v]
         keys = [k for k in rows[0] if k not in ("variant", "seed", "version")]
@@ -615,8 +741,9 @@ def summarise(kstep: list[dict[str, Any]], physics: list[dict[str, Any]],
         if key in out["sample_efficiency"]:
             continue
         rows = [x for x in se if x["variant"] == r["variant"] and x["n_train"] == r["n_train"]]
-        out["sample_efficiency"][key] = {m: _mean_std([x[m] for x in rows])
-                                         for m in ("test_one_step_err", "state_err_k")}
+        out["sample_efficiency"][key] = {m: _mean_std([x.get(m, float("nan")) for x in rows])
+                                         for m in ("test_one_step_err", "state_err_k", "test_one_step_obs_err",
+                                                   "obs_err_k")}
     return out
 
 
@@ -624,7 +751,7 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
             physics: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """The paper's / the issue's claims checked against the numbers (means over seeds)."""
     def at(v: str, k: int, metric: str) -> float:
-        return _mean([r[metric] for r in kstep if r["variant"] == v and r["k"] == k])
+        return _mean([r.get(metric, float("nan")) for r in kstep if r["variant"] == v and r["k"] == k])
 
     out: dict[str, Any] = {}
     b, f = at("bnn", 25, "state_err"), at("lnn_fd", 25, "state_err")
@@ -638,7 +765,7 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
     if math.isfinite(b) and b > 0:
         out["vs_bnn_25_step"] = {v: {"state_err": at(v, 25, "state_err"), "ratio_to_bnn": at(v, 25, "state_err") / b,
                                      "diverged": at(v, 25, "diverged")} for v in variants}
-    m_err = _mean([r["mass_rel_frob"] for r in (physics or []) if r["variant"] == "lnn_fd"])
+    m_err = _mean([r.get("mass_rel_frob", float("nan")) for r in (physics or []) if r["variant"] == "lnn_fd"])
     if math.isfinite(b) and math.isfinite(f) and b > 0:
         out["lnn_fd_within_10pct_of_bnn_and_M_err"] = {
             "ratio_to_bnn": f / b, "mass_rel_frob": m_err, "claim": "ratio <= 1.10 and M error <= 0.5",
@@ -648,6 +775,13 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
         out["lnn_contact_vs_bnn_25_step"] = {"bnn_state_err": b, "lnn_contact_state_err": c, "reduction": 1 - c / b,
                                               "claim": ">= 0.40 (the paper's claim, the moonshot)",
                                               "holds": bool(1 - c / b >= 0.4)}
+    obs_ks = sorted({int(r["k"]) for r in kstep if r["variant"] == "bnn_obs"})
+    if obs_ks and any(r["variant"] == "bnn" for r in kstep):
+        out["bnn_obs_vs_bnn_on_observation"] = {
+            "metric": "obs_err: RMS over the dynamic observation columns of (pred - logged)/std, both models",
+            **{f"k{k}": {"bnn": at("bnn", k, "obs_err"), "bnn_obs": at("bnn_obs", k, "obs_err"),
+                         "ratio_bnn_obs_to_bnn": at("bnn_obs", k, "obs_err") / at("bnn", k, "obs_err"),
+                         "bnn_obs_diverged": at("bnn_obs", k, "diverged")} for k in obs_ks}}
     ids = [r for r in kstep if r["variant"] == "lnn_id" and r["k"] == 25]
     if ids:
         bounded = [1 - r["diverged"] for r in ids]
@@ -656,7 +790,7 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
                                          "holds": bool(np.min(bounded) >= 0.95)}
     if se:
         def err(v: str, n: int, metric: str = "test_one_step_err") -> float:
-            return _mean([r[metric] for r in se if r["variant"] == v and r["n_train"] == n])
+            return _mean([r.get(metric, float("nan")) for r in se if r["variant"] == v and r["n_train"] == n])
 
         ns = sorted({r["n_train"] for r in se})
         n_max = ns[-1]
@@ -668,7 +802,7 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
             out["lnn_fd_tenth_data"] = {"bnn_n": n_max, "bnn_err": target, "lnn_fd_n": n10, "lnn_fd_err": e10,
                                         "holds": bool(math.isfinite(e10) and e10 <= target)}
         reach: dict[str, Any] = {}
-        for metric in ("test_one_step_err", "state_err_k"):
+        for metric in ("test_one_step_err", "state_err_k", "test_one_step_obs_err", "obs_err_k"):
             t = err("bnn", n_max, metric)
             reach[metric] = {"bnn_full_data": t, **{
                 v: next((n for n in ns if err(v, n, metric) <= t), None)
@@ -682,6 +816,8 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     bad = [v for v in cfg.variants if v not in VARIANTS]
     if bad:
         raise UserError(f"unknown dynamics variant {bad[0]!r}; choose from {', '.join(VARIANTS)}")
+    if cfg.physics_states < 0:
+        raise UserError(f"--physics-states must be >= 0 (0 skips the physics checks), got {cfg.physics_states}")
     cfg = replace(cfg, checkpoints=cfg.checkpoints or sub(cfg.archive, "checkpoints"),
                   out=cfg.out or sub(cfg.archive, "eval"))
     check_device(cfg.device)
@@ -704,6 +840,13 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     hmax = max(cfg.horizons)
     win = true_windows(ds, hmax, cfg.max_windows)
     q_std, qd_std = state_scales(ds)
+    try:
+        obs = obs_scales(ds)
+    except UserError as err:  # not the project's observation: no obs_err, and no bnn_obs
+        if any(v in OBS_VARIANTS for v, _ in chosen):
+            raise
+        obs = None
+        print(f"loco eval-dynamics: warning: {err}; obs_err left out", file=sys.stderr, flush=True)
 
     kstep, physics, curves, warnings = [], [], {}, []
     bar = tqdm(sorted(chosen.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
@@ -713,14 +856,14 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
             warnings.append(f"{f.path}: trained on data {f.manifest.data_hash[:19]}, evaluating on {ds.data_hash[:19]}")
         model = load_checkpoint(f.path).build()
         curves[(v, seed)] = _read_curve(f.path)
-        for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std):
+        for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std, obs):
             kstep.append({"variant": v, "seed": seed, "version": f.version, **row})
-        if v in LNN_FULL:
+        if v in LNN_FULL and cfg.physics_states > 0:
             physics.append({"variant": v, "seed": seed, "version": f.version,
                             **physics_checks(model, ds, cfg.physics_states), **ood_mass_checks(model)})
         print(json.dumps({"evaluated": v, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
     seeds = sorted({s for _, s in chosen}) or list(cfg.seeds or (0,))
-    se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std) if cfg.sample_efficiency else []
+    se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std, obs) if cfg.sample_efficiency else []
 
     _write_csv(out / "kstep.csv", kstep)
     _write_csv(out / "physics.csv", physics)

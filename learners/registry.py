@@ -5,6 +5,8 @@ out. Importing this module is cheap (no torch): the builders import the model cl
 so ``loco --help``, the report and tyro's ``Literal`` choices do not load torch.
 
 Names:
+    observation model  ``bnn_obs`` (the paper's observation-space BNN ``o_t, a_t -> o_{t+1}``; trained by
+                       ``loco learn`` and evaluated by ``loco eval-dynamics``, not a planner model);
     dynamics variants  ``bnn`` (black-box delta MLP), ``bnn_si`` (black-box acceleration MLP through
                        the LNNs' semi-implicit Euler), ``lnn_fd`` (DeLaN, forward-dynamics loss,
                        Cholesky solve), ``lnn_diag`` (same, eigendecomposition solve), ``lnn_id``
@@ -27,16 +29,21 @@ if TYPE_CHECKING:
     from learners.models.base import DynamicsModel
 
 DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "lnn_contact"]
+ObsVariant = Literal["bnn_obs"]
 HeadName = Literal["estimator", "actuator", "dreamer"]
-LearnVariant = Literal[DynamicsVariant, HeadName]
+LearnVariant = Literal[DynamicsVariant, ObsVariant, HeadName]
 Baseline = Literal["expert", "policy", "oracle"]
 PlanVariant = Literal[DynamicsVariant, Baseline]
 
 DYNAMICS_VARIANTS: tuple[str, ...] = get_args(DynamicsVariant)
 """Learned dynamics models, in the order reports and tables list them."""
+OBS_VARIANTS: tuple[str, ...] = get_args(ObsVariant)
+"""Observation-space dynamics models (predict the next observation, not the state)."""
+EVAL_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS)
+"""Everything ``loco eval-dynamics`` compares."""
 HEADS: tuple[str, ...] = get_args(HeadName)
 """The estimator, actuator network and dreamer heads."""
-LEARN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *HEADS)
+LEARN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS, *HEADS)
 """Everything ``loco learn --all`` trains."""
 BASELINES: tuple[str, ...] = get_args(Baseline)
 """Controllers that are not MPPI over a learned model."""
@@ -69,6 +76,10 @@ def config_class(variant: str) -> type:
         from learners.models.bnn import BNNConfig
 
         return BNNConfig
+    if variant == "bnn_obs":
+        from learners.models.bnn import ObsBNNConfig
+
+        return ObsBNNConfig
     if variant in DYNAMICS_VARIANTS:
         from learners.models.lagrangian import LNNConfig
 
@@ -95,6 +106,8 @@ def default_config(variant: str, hidden: int = 256) -> Any:
         return config_class(variant)(hidden=h, q_feature_index=GO1_Q_FEATURE_INDEX)
     if variant == "actuator":
         return config_class(variant)()
+    if variant == "bnn_obs":  # widths and columns are set from the data set (learners.train.ObsDynamicsTask)
+        return config_class(variant)(hidden=h)
     if variant == "dreamer":  # r_θ and V_θ see the previous action and the gait clock (issue 15)
         return config_class(variant)(hidden=h, context=True)
     return config_class(variant)(hidden=h)
@@ -167,6 +180,10 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
         cfg = model_cfg
     if variant in DYNAMICS_VARIANTS:
         return make_model(variant, cfg)
+    if variant == "bnn_obs":
+        from learners.models.bnn import ObsBNN
+
+        return ObsBNN(cfg)
     from learners import heads
 
     cls = {"estimator": heads.StateEstimator, "actuator": heads.ActuatorNet, "dreamer": heads.DreamerHeads}[variant]
@@ -176,18 +193,21 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
 __all__ = [
     "BASELINES",
     "DYNAMICS_VARIANTS",
+    "EVAL_VARIANTS",
     "EXPERT",
     "FULL_STATE_FORWARD",
     "GO1_ONLY",
     "HEADS",
     "LEARN_VARIANTS",
     "LNN_FULL",
+    "OBS_VARIANTS",
     "PLAN_VARIANTS",
     "STORE_VARIANTS",
     "Baseline",
     "DynamicsVariant",
     "HeadName",
     "LearnVariant",
+    "ObsVariant",
     "PlanVariant",
     "build",
     "check",

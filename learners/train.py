@@ -164,6 +164,55 @@ class DynamicsTask(Task):
         return out
 
 
+class ObsDynamicsTask(Task):
+    """``bnn_obs``: the paper's observation-space BNN, ``(o_t, a_t) -> o_{t+1}``.
+
+    It predicts the dynamic columns of the observation (:mod:`learners.obs_space`: joints, joint
+    velocities, projected gravity, body velocity extras; the layout is inferred from the data and
+    checked against the logged states); the previous-action block of ``o_{t+1}`` is the applied
+    action, the command and the gait clock are carried over. The loss is the MSE of the per-column
+    normalised delta (the BNN's loss, on the observation). ``a_t`` is the logged action (the policy's
+    output), not the torque: that is the paper's model, which has no actuator model in front of it.
+
+    Validation adds ``val_obs_err``: ``mean(((o' - o_next)/std(do))^2)`` over the predicted columns.
+    """
+
+    variant = "bnn_obs"
+
+    def __init__(self, ds: OfflineDataset, model_cfg: Any = None, hidden: int = 256) -> None:
+        from dataclasses import replace
+
+        from learners.models.bnn import ObsBNN
+        from learners.obs_space import infer_layout
+
+        tr = ds.split("train")
+        self.layout = infer_layout(tr["observation"][:4096], tr["state"][:4096])
+        cfg = model_cfg or default_config("bnn_obs", hidden)
+        self.model_cfg = replace(cfg, n_obs=ds.obs_dim, n_act=int(tr["action"].shape[1]),
+                                 predict=self.layout.dynamic, action_start=self.layout.action_start)
+        self.model = ObsBNN(self.model_cfg)
+        obs, nxt = tr["observation"].float(), tr["next", "observation"].float()
+        stats = ObsBNN.compute_stats(obs, tr["action"].float(), nxt)
+        self.model.set_normalization(stats)
+        self.dobs_std = self.model.net.out_std.detach().clone()
+
+    def loss(self, model: nn.Module, td: TensorDict) -> Tensor:
+        return model.loss(td["observation"].float(), td["action"].float(), td["next", "observation"].float())
+
+    @torch.no_grad()
+    def metrics(self, model: nn.Module, td: TensorDict) -> dict[str, float]:
+        out = super().metrics(model, td)
+        idx = list(self.layout.dynamic)
+        total, n = 0.0, 0
+        for c in _chunks(td):
+            pred = model(c["observation"].float(), c["action"].float())
+            err = ((pred[:, idx] - c["next", "observation"].float()[:, idx]) / self.dobs_std.to(pred.device))
+            total += float(err.square().mean(1).sum())
+            n += int(c.batch_size[0])
+        out["val_obs_err"] = total / max(n, 1)
+        return out
+
+
 class EstimatorTask(Task):
     """``E_theta``: observation -> canonical (q, qd)."""
 
@@ -296,6 +345,10 @@ def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horiz
     forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`)."""
     if variant in DYNAMICS_VARIANTS:
         return DynamicsTask(variant, ds, hidden=hidden, rollout_horizon=rollout_horizon)
+    if variant == "bnn_obs":
+        if rollout_horizon > 1:
+            raise UserError("--rollout-horizon > 1 is for the state-space models, not bnn_obs")
+        return ObsDynamicsTask(ds, hidden=hidden)
     if variant == "estimator":
         return EstimatorTask(ds, hidden=hidden)
     if variant == "actuator":
@@ -437,6 +490,7 @@ __all__ = [
     "DreamerTask",
     "DynamicsTask",
     "EstimatorTask",
+    "ObsDynamicsTask",
     "Task",
     "TrainConfig",
     "Trainer",

@@ -23,6 +23,7 @@ def columns_from_env(
     episode_s: float = 1.0,
     action_noise: float = 0.1,
     collector_id: str = "sim0",
+    obs_extras: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """Generate transition columns straight from the simulator (no bus, no archive).
 
@@ -35,16 +36,18 @@ def columns_from_env(
         episode_s: episode length (short episodes give many episodes in a small data set).
         action_noise: std of the exploration noise on top of the trot.
         collector_id: value of the ``collector_id`` column.
+        obs_extras: observation extras to switch on (``ObsConfig`` field names, e.g. ``"base_ang_vel"``).
 
     Returns:
         dict name -> array with the transition schema's names (``schemas.transition``) plus
         ``policy_action`` and ``collector_id`` (a str array).
     """
-    from pipeline.sim.config import EnvConfig
+    from pipeline.sim.config import EnvConfig, ObsConfig
     from pipeline.sim.env import Go1BatchEnv
     from pipeline.sim.policies import RandomPolicy, ScriptedTrot
 
-    env = Go1BatchEnv(EnvConfig(num_envs=num_envs, seed=seed, episode_s=episode_s))
+    obs_cfg = ObsConfig(**dict.fromkeys(obs_extras, True))
+    env = Go1BatchEnv(EnvConfig(num_envs=num_envs, seed=seed, episode_s=episode_s, obs=obs_cfg))
     rng = np.random.default_rng(seed + 1)
     if policy == "trot":
         pol: Any = ScriptedTrot(num_envs, env.ctrl_dt)

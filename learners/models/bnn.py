@@ -170,40 +170,53 @@ class BNNSI(BNN):
 
 @dataclass(frozen=True)
 class ObsBNNConfig:
-    """Configuration of the observation BNN ``d_theta(o, a) -> o_next``.
-
-    Attributes:
-        n_obs: observation width (paper's o: 12 + 12 + 3 + 12 + 3 = 42).
-        n_act: action width (0 for the paper's action-free ``d_theta(o)``).
-        hidden: MLP hidden widths.
-        activation: MLP activation.
-    """
+    """Configuration of the observation BNN ``d_theta(o, a) -> o_next`` (``bnn_obs``)."""
 
     n_obs: int = 42
+    """Observation width (paper's o: 12 + 12 + 3 + 12 + 3 = 42; the trainer sets the archive's)."""
     n_act: int = 12
+    """Action width (0 for the paper's action-free ``d_theta(o)``)."""
     hidden: tuple[int, ...] = (256, 256)
+    """MLP hidden widths."""
     activation: str = "tanh"
+    """MLP activation."""
+    predict: tuple[int, ...] = ()
+    """Observation columns the network predicts (as deltas); ``()``: all of them. The others are
+    carried over from ``o``, except the previous-action block at ``action_start``."""
+    action_start: int = -1
+    """First column of the previous action in ``o`` (the next observation's is the action applied,
+    so it is set to ``a`` exactly); -1: none."""
 
     def __post_init__(self) -> None:
         if self.n_obs < 1 or self.n_act < 0:
             raise ValueError("need n_obs >= 1 and n_act >= 0")
+        if any(not 0 <= c < self.n_obs for c in self.predict) or len(set(self.predict)) != len(self.predict):
+            raise ValueError(f"predict must be distinct columns in [0, {self.n_obs})")
+        if self.action_start >= 0 and (self.n_act == 0 or self.action_start + self.n_act > self.n_obs):
+            raise ValueError("action_start needs n_act > 0 and action_start + n_act <= n_obs")
         check_activation(self.activation)
 
 
 class ObsBNN(torch.nn.Module):
-    """Observation-space baseline: ``o_next = o + d_theta(o, a)`` with normalised in/out.
+    """Observation-space baseline (the paper's BNN): ``o_next[predict] = o[predict] + d_theta(o, a)``
+    with normalised in/out; the other columns are carried over (the previous-action block set to
+    ``a``).
 
     Args:
         cfg: :class:`ObsBNNConfig`.
     """
+
+    variant = "bnn_obs"
 
     def __init__(self, cfg: ObsBNNConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.n_obs, self.n_act = cfg.n_obs, cfg.n_act
         d_in = cfg.n_obs + cfg.n_act
+        cols = cfg.predict or tuple(range(cfg.n_obs))
+        self.register_buffer("predict_idx", torch.as_tensor(cols, dtype=torch.long))
         # normalisation buffers net.in_mean/in_std (obs, act) and net.out_mean/out_std (delta)
-        self.net = MLP(d_in, cfg.hidden, cfg.n_obs, cfg.activation, in_norm=True, out_norm=True)
+        self.net = MLP(d_in, cfg.hidden, len(cols), cfg.activation, in_norm=True, out_norm=True)
 
     def _inputs(self, obs: Tensor, action: Tensor | None) -> Tensor:
         if self.n_act == 0:
@@ -215,24 +228,42 @@ class ObsBNN(torch.nn.Module):
     def forward(self, obs: Tensor, action: Tensor | None = None) -> Tensor:
         """Predicted next observation. obs Shape (batch, n_obs), action Shape (batch, n_act)
         -> Shape (batch, n_obs)."""
-        return obs + self.net(self._inputs(obs, action))
+        delta = self.net(self._inputs(obs, action))
+        if not self.cfg.predict:
+            out = obs + delta
+        else:
+            out = obs.clone()
+            out[:, self.predict_idx] = obs[:, self.predict_idx] + delta
+        if self.cfg.action_start >= 0:
+            assert action is not None
+            out[:, self.cfg.action_start : self.cfg.action_start + self.n_act] = action
+        return out
 
-    def rollout(self, obs0: Tensor, actions: Tensor) -> Tensor:
-        """obs0 Shape (batch, n_obs), actions Shape (batch, H, n_act) -> Shape (batch, H, n_obs)."""
+    def rollout(self, obs0: Tensor, actions: Tensor, given: Tensor | None = None,
+                given_cols: tuple[int, ...] = ()) -> Tensor:
+        """Open-loop prediction. obs0 Shape (batch, n_obs), actions Shape (batch, H, n_act) -> Shape
+        (batch, H, n_obs). With ``given`` Shape (batch, H, n_obs) (e.g. the logged next observations),
+        its ``given_cols`` (exogenous columns such as the command and the gait clock) replace the
+        prediction after every step."""
         out, o = [], obs0
+        cols = list(given_cols)
         for t in range(actions.shape[1]):
             o = self(o, actions[:, t])
+            if given is not None and cols:
+                o = o.clone()
+                o[:, cols] = given[:, t, cols]
             out.append(o)
         return torch.stack(out, 1) if out else obs0.new_zeros(obs0.shape[0], 0, self.n_obs)
 
     def loss(self, obs: Tensor, action: Tensor | None, obs_next: Tensor) -> Tensor:
-        """MSE of the normalised delta (scalar); shapes as in :meth:`forward`."""
-        target = (obs_next - obs - self.net.out_mean) / self.net.out_std
+        """MSE of the normalised delta of the predicted columns (scalar); shapes as in :meth:`forward`."""
+        idx = self.predict_idx
+        target = (obs_next[:, idx] - obs[:, idx] - self.net.out_mean) / self.net.out_std
         return (self.net(self._inputs(obs, action), denormalize=False) - target).square().mean()
 
     def set_normalization(self, stats: dict[str, Tensor]) -> None:
         """Keys ``obs_mean/obs_std``, ``act_mean/act_std``, ``dobs_mean/dobs_std`` (missing keys
-        keep their current values)."""
+        keep their current values; ``dobs_*`` either over all n_obs columns or over the predicted ones)."""
         with torch.no_grad():
             net = self.net
             m, s = net.in_mean.clone(), net.in_std.clone()
@@ -247,10 +278,10 @@ class ObsBNN(torch.nn.Module):
                 s[no:] = torch.as_tensor(stats["act_std"]).to(s)
             net.in_mean.copy_(m)
             net.in_std.copy_(s)
-            if "dobs_mean" in stats:
-                net.out_mean.copy_(torch.as_tensor(stats["dobs_mean"]).to(net.out_mean))
-            if "dobs_std" in stats:
-                net.out_std.copy_(torch.as_tensor(stats["dobs_std"]).to(net.out_std))
+            for key, buf in (("dobs_mean", net.out_mean), ("dobs_std", net.out_std)):
+                if key in stats:
+                    v = torch.as_tensor(stats[key]).to(buf)
+                    buf.copy_(v[self.predict_idx] if v.shape[0] == self.n_obs else v)
 
     @staticmethod
     def compute_stats(obs: Tensor, action: Tensor | None, obs_next: Tensor) -> dict[str, Tensor]:

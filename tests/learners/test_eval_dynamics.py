@@ -14,6 +14,7 @@ from torch import nn
 from learners.dataset import OfflineDataset, save_columns
 from learners.eval_dynamics import kstep_errors, main, physics_checks, state_scales, true_windows
 from learners.learn import LearnConfig, run
+from pipeline.errors import UserError
 from pipeline.sim.scene import build_model
 from pipeline.sim.state import mass_matrix_q, q_to_qpos
 from tests.go1_data import columns_from_env
@@ -96,22 +97,46 @@ def test_kstep_errors_grow_and_divergence_is_counted(ds: OfflineDataset) -> None
 def test_eval_dynamics_end_to_end(cols: dict[str, np.ndarray], tmp_path: Path, capsys) -> None:
     archive = save_columns(tmp_path / "run.npz", cols)
     ck = tmp_path / "ck"
-    for v in ("bnn", "lnn_fd"):
+    for v in ("bnn", "lnn_fd", "bnn_obs"):
         run(LearnConfig(archive=archive, variant=v, checkpoints=ck, steps=4, eval_every=2, hidden=16, batch_size=32,
                         progress=False))
     out = tmp_path / "eval"
-    argv = [str(archive), "--checkpoints", str(ck), "--variants", "bnn", "lnn_fd", "--out", str(out),
+    argv = [str(archive), "--checkpoints", str(ck), "--variants", "bnn", "lnn_fd", "bnn_obs", "--out", str(out),
             "--horizons", "1", "5", "--max-windows", "8", "--physics-states", "4", "--sample-efficiency",
             "--sizes", "60", "--se-steps", "3", "--hidden", "16"]
     assert main(argv) == 0
     res = json.loads((out / "eval.json").read_text())
-    assert {(r["variant"], r["k"]) for r in res["kstep"]} == {("bnn", 1), ("bnn", 5), ("lnn_fd", 1), ("lnn_fd", 5)}
+    want = {(v, k) for v in ("bnn", "lnn_fd", "bnn_obs") for k in (1, 5)}
+    assert {(r["variant"], r["k"]) for r in res["kstep"]} == want
+    assert all(np.isfinite(r["obs_err"]) for r in res["kstep"])
     assert res["physics"][0]["variant"] == "lnn_fd" and res["physics"][0]["spd_fraction"] == 1.0
     assert {r["n_train"] for r in res["sample_efficiency"]} == {60, res["train_transitions"]}
+    obs_se = [r for r in res["sample_efficiency"] if r["variant"] == "bnn_obs"]
+    assert len(obs_se) == 2 and all(np.isfinite(r["obs_err_k"]) and np.isnan(r["state_err_k"]) for r in obs_se)
+    assert set(res["claims"]["bnn_obs_vs_bnn_on_observation"]) == {"metric", "k1", "k5"}
+    assert "bnn_obs/k5" in res["summary"]["kstep"]
     for name in ("kstep.csv", "physics.csv", "sample_efficiency.csv", "loss_curves.png", "kstep_error.png",
                  "sample_efficiency.png"):
         assert (out / name).stat().st_size > 0, name
     assert "claims" in json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_physics_states_zero_skips_the_physics_checks(cols: dict[str, np.ndarray], tmp_path: Path, capsys) -> None:
+    archive = save_columns(tmp_path / "run.npz", cols)
+    ck = tmp_path / "ck"
+    run(LearnConfig(archive=archive, variant="lnn_fd", checkpoints=ck, steps=2, eval_every=1, hidden=16,
+                    batch_size=32, progress=False))
+    base = [str(archive), "--checkpoints", str(ck), "--variants", "lnn_fd", "--out", str(tmp_path / "e"),
+            "--horizons", "1", "--max-windows", "4", "--no-exact-structure"]
+    assert main([*base, "--physics-states", "0"]) == 0
+    res = json.loads((tmp_path / "e" / "eval.json").read_text())
+    assert res["physics"] == [] and res["summary"]["physics"] == {} and res["kstep"]
+    capsys.readouterr()
+    assert main([*base, "--physics-states", "-1"]) == 2
+    assert capsys.readouterr().err.strip() == ("loco eval-dynamics: error: --physics-states must be >= 0 "
+                                               "(0 skips the physics checks), got -1")
+    with pytest.raises(UserError, match="at least one test state"):
+        physics_checks(TrueMass(), OfflineDataset.from_columns(cols), n_states=0)
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
