@@ -30,7 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from tyro.conf import Positional
 
-from learners.registry import DYNAMICS_VARIANTS
+from learners.registry import EVAL_VARIANTS
 from pipeline.cliutil import atomic_dir, entry_point, parse
 from pipeline.errors import UserError
 from pipeline.provenance import git_rev
@@ -97,7 +97,7 @@ def _fig_dynamics_loss(curves: dict[str, list[list[dict[str, float]]]], path: Pa
     Right: the one-step normalised state error, which means the same for every variant."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     drawn = False
-    for ci, variant in enumerate(DYNAMICS_VARIANTS):
+    for ci, variant in enumerate(EVAL_VARIANTS):
         for i, rows in enumerate(curves.get(variant, [])):
             it = np.array([r.get("iteration", j) for j, r in enumerate(rows)])
             for ax, key, normalise in ((axes[0], "val_loss", True), (axes[1], "val_state_err", False)):
@@ -294,7 +294,11 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
     kstep = ev.get("kstep", [])
     ks = sorted({row["k"] for row in kstep})
     variants = sorted({row["variant"] for row in kstep})
-    for metric, label in (("base_pos_err", "base position error (m)"), ("state_err", "normalised state error")):
+    metrics = [("base_pos_err", "base position error (m)"), ("state_err", "normalised state error")]
+    if any("obs_err" in r for r in kstep):
+        metrics.append(("obs_err", "normalised observation error (dynamic observation columns; state models "
+                                   "through the state -> observation map, bnn_obs directly)"))
+    for metric, label in metrics:
         rows = []
         for v in variants:
             rows.append([v] + [fmt(*_mean_std(r.get(metric) for r in kstep if r["variant"] == v and r["k"] == k))
@@ -312,11 +316,23 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
         md += ["Physical consistency (learned M(q) against MuJoCo's, energy balance over one step):", "",
                _table(["variant", "M rel. error", "SPD share", "energy residual (J)", "MuJoCo residual (J)"], rows),
                ""]
+    se = ev.get("sample_efficiency", [])
+    if se:
+        se_metrics = [m for m in ("test_one_step_err", "state_err_k", "test_one_step_obs_err", "obs_err_k")
+                      if any(m in r for r in se)]
+        rows = []
+        for v in sorted({r["variant"] for r in se}):
+            for n in sorted({r["n_train"] for r in se if r["variant"] == v}):
+                sel = [r for r in se if r["variant"] == v and r["n_train"] == n]
+                rows.append([v, str(n)] + [fmt(*_mean_std(r.get(m) for r in sel)) for m in se_metrics])
+        md += ["Sample efficiency (test errors against training transitions, mean ± std over seeds):", "",
+               _table(["variant", "n_train", *se_metrics], rows), ""]
     claims = ev.get("claims", {})
     if claims:
         md += ["Claims of the paper, checked on this data:", ""]
         for name, claim in claims.items():
-            md.append(f"- `{name}`: {'holds' if claim.get('holds') else 'does not hold'} "
+            verdict = "measured" if "holds" not in claim else "holds" if claim["holds"] else "does not hold"
+            md.append(f"- `{name}`: {verdict} "
                       f"({json.dumps({k: v for k, v in claim.items() if k != 'holds'}, default=str)})")
         md.append("")
     md += ["## Planner (closed loop in MuJoCo)", ""]

@@ -87,3 +87,22 @@ def test_report_carries_the_push_evaluation_with_its_rank_correlation(tmp_path: 
 
     with pytest.raises(UserError, match="unreadable eval-push rows"):
         build_report(run, run / "report")
+
+
+def test_report_carries_bnn_obs_obs_err_and_sample_efficiency_tables(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    ev = json.loads((run / "eval" / "eval.json").read_text())
+    for r in ev["kstep"]:
+        r["obs_err"] = 0.2 * r["k"]
+    ev["kstep"] += [{"variant": "bnn_obs", "seed": s, "k": k, "state_err": float("nan"), "obs_err": 0.3 * k}
+                    for s in (0, 1) for k in (1, 5, 10)]
+    ev["sample_efficiency"] += [{"variant": "bnn_obs", "n_train": 100, "test_one_step_err": float("nan"),
+                                 "obs_err_k": 0.75}]
+    ev["claims"]["bnn_obs_vs_bnn_on_observation"] = {"metric": "obs_err", "k1": {"ratio_bnn_obs_to_bnn": 1.5}}
+    (run / "eval" / "eval.json").write_text(json.dumps(ev))
+    build_report(run, run / "report")
+    md = (run / "report" / "report.md").read_text()
+    assert "normalised observation error" in md and "| bnn_obs | n/a | n/a | n/a |" in md
+    assert "| bnn_obs | 0.3 ± 0 (n=2) | 1.5 ± 0 (n=2) | 3 ± 0 (n=2) |" in md
+    assert "| bnn_obs | 100 | n/a | 0.75 ± 0 |" in md
+    assert "`bnn_obs_vs_bnn_on_observation`: measured" in md
