@@ -7,6 +7,9 @@ One row is one control step of one robot, in the heading frame of its start stat
     observation [N, obs_dim]      action [N, 12]       policy_action [N, 12]   command [N, 3]
     state [N, 36]   = canonical [q (18), qd (18)] at t (x = y = yaw = 0)
     qdd [N, 18]     MuJoCo's acceleration at t, q coordinates, same frame
+    foot_force [N, 12]  ground force on each foot (FL FR RL RR x xyz, N) in the same heading frame, the mean
+                    of the logged end-of-step forces at t and t+1 (the force at t+1 alone at a trajectory's
+                    first row); foot_contact [N, 4] bool, the logged contact flags at t+1 (when logged)
     torque [N, 12]  mean actuator torque over the step (the dynamics input u)
     com [N, 12]     CoM reduced state X of ``state`` (lnn_com's q = X[:6], qd = X[6:])
     world_state [N, 36]  world-frame [q, qd] at t;  origin [N, 3] (x, y, yaw) of the frame
@@ -64,7 +67,7 @@ REQUIRED_COLUMNS: tuple[str, ...] = (
     "episode_id", "step", "obs", "action", "reward", "terminated", "truncated", "command",
     "qpos", "qvel", "tau", "next_obs", "next_qpos", "next_qvel",
 )
-OPTIONAL_COLUMNS: tuple[str, ...] = ("policy_action", "qacc", "env_id")
+OPTIONAL_COLUMNS: tuple[str, ...] = ("policy_action", "qacc", "env_id", "foot_force", "foot_contact")
 
 
 @dataclass(frozen=True)
@@ -239,6 +242,11 @@ def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[s
     def t(x: np.ndarray, dtype: torch.dtype = f) -> Tensor:
         return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
 
+    extra: dict[str, Tensor] = {}
+    if "foot_force" in c:
+        extra["foot_force"] = t(_heading_foot_forces(np.asarray(c["foot_force"], np.float64), ct.origin[:, 2], new))
+    if "foot_contact" in c:
+        extra["foot_contact"] = t(np.asarray(c["foot_contact"], bool).reshape(n, 4), torch.bool)
     term = np.asarray(c["terminated"], bool)[:, None]
     trunc = np.asarray(c["truncated"], bool)[:, None]
     reward = t(np.asarray(c["reward"], np.float64)[:, None])
@@ -258,6 +266,7 @@ def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[s
             "step": t(step, torch.int64),
             "collector": t(coll, torch.int64),
             "row": torch.arange(n, dtype=torch.int64),
+            **extra,
             "done": torch.zeros(n, 1, dtype=torch.bool),
             "terminated": torch.zeros(n, 1, dtype=torch.bool),
             "truncated": torch.zeros(n, 1, dtype=torch.bool),
@@ -275,6 +284,20 @@ def build_tensordict(cols: Mapping[str, np.ndarray]) -> tuple[TensorDict, list[s
         batch_size=[n],
     )
     return td, [str(x) for x in collectors], episode_keys
+
+
+def _heading_foot_forces(force: np.ndarray, yaw: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """Logged world-frame foot forces (N, 12), recorded at the end of each step, as the step's force in
+    the heading frame of its start state: rotated by ``-yaw`` (N,) about z and averaged with the
+    previous row's (the force at the step start) unless the row starts a trajectory (``new`` (N,) bool)."""
+    f = force.reshape(-1, 4, 3)
+    prev = np.where(new, np.arange(len(f)), np.arange(len(f)) - 1)
+    mean = 0.5 * (f + f[prev])
+    c, s = np.cos(-yaw)[:, None], np.sin(-yaw)[:, None]
+    out = mean.copy()
+    out[..., 0] = c * mean[..., 0] - s * mean[..., 1]
+    out[..., 1] = s * mean[..., 0] + c * mean[..., 1]
+    return out.reshape(-1, 12)
 
 
 def columns_hash(cols: Mapping[str, np.ndarray]) -> str:
@@ -479,7 +502,8 @@ def com_context(td: TensorDict) -> Tensor:
 def dynamics_batch(td: TensorDict, variant: str) -> DynamicsBatch:
     """A :class:`DynamicsBatch` for ``variant`` from rows of the data set (any batch shape -> flat).
 
-    Full-state variants: ``q, qd`` canonical (18), ``u`` = logged torques (12), ``qdd`` measured.
+    Full-state variants: ``q, qd`` canonical (18), ``u`` = logged torques (12), ``qdd`` measured,
+    ``foot_force`` (12, heading frame) when the data set has it.
     ``lnn_com``: ``q, qd`` = CoM pose / twist (6 each), ``u`` = :func:`com_context` (36), no qdd.
     """
     td = td.reshape(-1)
@@ -488,7 +512,9 @@ def dynamics_batch(td: TensorDict, variant: str) -> DynamicsBatch:
         return DynamicsBatch(x[:, :6], x[:, 6:], com_context(td).float(), xn[:, :6], xn[:, 6:])
     q, qd = split_state(td["state"].float())
     qn, qdn = split_state(td["next", "state"].float())
-    return DynamicsBatch(q, qd, td["torque"].float(), qn, qdn, td["qdd"].float())
+    ff = td.get("foot_force", None)
+    return DynamicsBatch(q, qd, td["torque"].float(), qn, qdn, td["qdd"].float(),
+                         None if ff is None else ff.float())
 
 
 __all__ = [

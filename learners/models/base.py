@@ -32,6 +32,8 @@ class DynamicsBatch:
         qd_next: Shape (batch, n_q), velocities at t+dt.
         qdd: optional Shape (batch, n_q), measured accelerations at t. When absent, losses that
             need one use the finite difference ``(qd_next - qd) / dt``.
+        foot_force: optional Shape (batch, 12), Go1 ground force on each foot over the step (FL FR RL
+            RR x xyz, N, heading frame); ``lnn_contact`` can supervise its lambda with it.
     """
 
     q: Tensor
@@ -40,6 +42,7 @@ class DynamicsBatch:
     q_next: Tensor
     qd_next: Tensor
     qdd: Tensor | None = None
+    foot_force: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.q.shape[0])

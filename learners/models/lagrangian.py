@@ -119,6 +119,9 @@ class LNNConfig:
         id_weight: weight of the inverse-dynamics term in ``id_mode="joint"``.
         contact_residual: ``lnn_contact`` only: scale of its residual force (1 = the BNN's normalised
             units, as ``force_units="accel"``).
+        contact_force_weight: ``lnn_contact`` only: weight of the supervision of its foot forces lambda
+            by the logged ground forces (``DynamicsBatch.foot_force``), ``mean(((lambda - f)/(m g/4))^2)``;
+            0 (default) = off (the forces are then latent).
         gravity_prior: add ``m g z`` (total mass from the MJCF, ``z = q[2]``) to the learned potential
             (only with a ``"go1"`` mass prior).
     """
@@ -145,6 +148,7 @@ class LNNConfig:
     mass_prior_weight: float = 0.0
     id_mode: Literal["joint", "legacy"] = "joint"
     id_weight: float = 0.1
+    contact_force_weight: float = 0.0
 
     def resolved_mass_prior(self) -> str:
         """``"go1"`` or ``"none"`` (``"auto"`` resolved by shape, see :attr:`mass_prior`)."""
@@ -183,6 +187,8 @@ class LNNConfig:
             raise ValueError(f"mass_prior='go1' needs n_q 18 (full state) or 6 (CoM), got {self.n_q}")
         if self.mass_prior_weight < 0:
             raise ValueError("mass_prior_weight must be >= 0")
+        if self.contact_force_weight < 0:
+            raise ValueError("contact_force_weight must be >= 0")
         if self.id_mode not in ("joint", "legacy"):
             raise ValueError(f"id_mode must be 'joint' or 'legacy', got {self.id_mode!r}")
         if self.force_units not in ("accel", "newton"):

@@ -154,6 +154,23 @@ class LNNContact(LNNFD):
         self.register_buffer("lambda_scale", torch.tensor(total_mass() * GRAVITY / 4.0))
         self._force_mapped = True  # the residual is in accel units whatever cfg.force_units says
 
+    def loss(self, batch: DynamicsBatch) -> Tensor:
+        """:meth:`LNNFD.loss`, plus ``cfg.contact_force_weight`` x :meth:`contact_force_loss` when that
+        weight is set (the batch must then carry the logged foot forces)."""
+        loss = super().loss(batch)
+        if self.cfg.contact_force_weight:
+            loss = loss + self.cfg.contact_force_weight * self.contact_force_loss(batch)
+        return loss
+
+    def contact_force_loss(self, batch: DynamicsBatch) -> Tensor:
+        """``mean(((lambda - f) / (m g / 4))^2)``: the model's foot forces against the logged ground
+        forces ``batch.foot_force`` Shape (batch, 12) (heading frame, N), in units of a quarter of the
+        robot's weight (dimensionless)."""
+        if batch.foot_force is None:
+            raise ValueError("contact_force_weight > 0 needs the logged foot forces (DynamicsBatch.foot_force)")
+        lam, _resid, _terms = self.contact_forces(batch.q, batch.qd, batch.u)
+        return ((lam.flatten(1) - batch.foot_force) / self.lambda_scale).square().mean()
+
     def contact_forces(self, q: Tensor, qd: Tensor, u: Tensor | None = None) -> tuple[Tensor, Tensor, tuple]:
         """Foot forces ``lambda`` Shape (batch, 4, 3) (N, world / heading frame), the residual force
         Shape (batch, n_q), and the kinematic terms at q (see :meth:`FootKinematics.terms`)."""
