@@ -308,3 +308,25 @@ def test_prior_pin_loss_zero_at_init_and_in_the_fd_loss():
     pinned.load_state_dict(model.state_dict())
     torch.testing.assert_close(pinned.loss(batch) - model.loss(batch),
                                2.0 * model.prior_pin_loss(q[:32]), rtol=1e-9, atol=1e-12)
+
+
+def test_lnn_diag_trains_like_lnn_fd():
+    """lnn_diag differs from lnn_fd only in how M is inverted (eigendecomposition vs Cholesky): same loss,
+    same gradients in exact arithmetic. From the same seed on the same batches the validation error of
+    the two stays equal to float rounding (1e-3 relative) over 60 Adam steps (why the study does not repeat lnn_fd's
+    sample-efficiency grid for lnn_diag)."""
+    from learners.dataset import OfflineDataset
+    from learners.train import TrainConfig, Trainer, make_task
+    from tests.go1_data import columns_from_env
+
+    ds = OfflineDataset.from_columns(columns_from_env(num_envs=4, steps=60, episode_s=0.6, seed=3))
+    curves = {}
+    for v in ("lnn_fd", "lnn_diag"):
+        torch.manual_seed(0)
+        task = make_task(v, ds, hidden=32)
+        torch.manual_seed(0)
+        tr = Trainer(task, ds, TrainConfig(steps=60, batch_size=64, eval_every=30, seed=0))
+        tr.run(60, progress=False)
+        curves[v] = torch.tensor([r["val_state_err"] for r in tr.history], dtype=F64)
+    assert curves["lnn_fd"][-1] < 0.5 * curves["lnn_fd"][0]  # it trained
+    torch.testing.assert_close(curves["lnn_diag"], curves["lnn_fd"], rtol=1e-3, atol=0)
