@@ -3,11 +3,17 @@
 :func:`survival_figure` draws survival against disturbance magnitude, one curve per controller,
 with the spread over seed groups as error bars; :func:`markdown_table` gives the same rows as a table
 (survival mean ± std over seed groups, n, RMSE after, median Hz). ``loco report`` can call both.
+
+Over several *training* seeds (one ``push.json`` per seed's checkpoints), :func:`merge_training_seeds`
+pools the rows of each (controller, kick) into one row whose spread is the std over training seeds,
+and :func:`rank_correlation_points` correlates survival with open-loop error over every
+(variant, training seed) point; :func:`kstep_errors` reads those errors from ``loco eval-dynamics``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -60,13 +66,24 @@ def survival_figure(rows: list[dict[str, Any]], path: Path, title: str | None = 
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    """One line per (controller, kick): survival (mean ± std over seed groups), n, RMSE after, median Hz."""
-    lines = ["| controller | kick (m/s) | survival | n | lin. RMSE after (m/s) | median Hz |",
-             "|---|---|---|---|---|---|"]
+    """One line per (controller, kick): survival (mean ± std over seed groups), n, RMSE after, median Hz.
+
+    Rows pooled by :func:`merge_training_seeds` (with ``training_seeds``) get a last column saying
+    the ± is over training seeds, and the RMSE and Hz columns give their spread over seeds too.
+    """
+    pooled = any("training_seeds" in r for r in rows)
+    head = "| controller | kick (m/s) | survival | n | lin. RMSE after (m/s) | median Hz |"
+    lines = [head + (" ± over |" if pooled else ""), "|---|---|---|---|---|---|" + ("---|" if pooled else "")]
     for name, rs in _by_controller(rows).items():
         for r in rs:
-            lines.append(f"| {name} | {r['kick']:.2f} | {r['survival']:.2f} ± {r.get('survival_std', 0.0):.2f} | "
-                         f"{r['n']} | {r['rmse_after']:.3f} | {r['median_hz']:.0f} |")
+            line = (f"| {name} | {r['kick']:.2f} | {r['survival']:.2f} ± {r.get('survival_std', 0.0):.2f} | "
+                    f"{r['n']} | {r['rmse_after']:.3f}")
+            if "training_seeds" in r:
+                line += (f" ± {r['rmse_after_std']:.3f} | {r['median_hz']:.0f} ± {r['median_hz_std']:.0f} | "
+                         f"{len(r['training_seeds'])} training seeds |")
+            else:
+                line += f" | {r['median_hz']:.0f} |" + (" eval seed groups |" if pooled else "")
+            lines.append(line)
     return "\n".join(lines)
 
 
@@ -90,3 +107,86 @@ def rank_correlation(rows: list[dict[str, Any]], errors: dict[str, float]) -> di
         rho, p = float(res.statistic), float(res.pvalue)
     return {"variants": names, "mean_survival": surv, "error": err, "spearman_rho": rho, "p_value": p,
             "n": len(names)}
+
+
+def _std(xs: list[float]) -> float:
+    m = sum(xs) / len(xs)
+    return math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
+
+
+def merge_training_seeds(runs: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Pool the rows of one controller and kick over training seeds (``runs``: seed -> its push.json rows).
+
+    Each pooled row has ``survival`` = mean over seeds of the seed's survival, ``survival_std`` = their
+    std (population, ddof 0), ``survival_training_seeds`` = the per-seed values, ``training_seeds``,
+    ``n`` = trials summed over seeds, ``rmse_after`` / ``median_hz`` = means over seeds with their std
+    in ``rmse_after_std`` / ``median_hz_std``. A (controller, kick) must be present for every seed of
+    ``runs``; a missing one raises ValueError (a partial pool would mix seeds silently).
+    """
+    if not runs:
+        raise ValueError("no training seeds to merge")
+    cells: dict[tuple[str, float], dict[int, dict[str, Any]]] = defaultdict(dict)
+    for seed, rows in runs.items():
+        for r in rows:
+            cells[(r["controller"], float(r["kick"]))][seed] = r
+    seeds = sorted(runs)
+    out = []
+    for (name, kick), per in cells.items():
+        if sorted(per) != seeds:
+            raise ValueError(f"{name} at kick {kick}: rows for training seeds {sorted(per)}, expected {seeds}")
+        rs = [per[s] for s in seeds]
+        surv = [float(r["survival"]) for r in rs]
+        rmse = [float(r["rmse_after"]) for r in rs]
+        hz = [float(r["median_hz"]) for r in rs]
+        row = {k: v for k, v in rs[0].items() if k not in ("survival_seeds", "survival_std")}
+        row.update(survival=sum(surv) / len(surv), survival_std=_std(surv), survival_training_seeds=surv,
+                   training_seeds=seeds, n=sum(int(r["n"]) for r in rs),
+                   rmse_after=sum(rmse) / len(rmse), rmse_after_std=_std(rmse),
+                   median_hz=sum(hz) / len(hz), median_hz_std=_std(hz))
+        out.append(row)
+    return out
+
+
+def kstep_errors(kstep: list[dict[str, Any]], k: int, key: str = "state_err") -> dict[tuple[str, int], float]:
+    """``(variant, seed) -> key`` at horizon ``k`` from ``loco eval-dynamics``'s k-step rows
+    (``eval.json``'s ``kstep`` list or ``kstep.csv``: variant, seed, k, state_err, ...)."""
+    out = {(str(r["variant"]), int(float(r["seed"]))): float(r[key]) for r in kstep if int(float(r["k"])) == k}
+    if not out:
+        raise ValueError(f"no k-step rows at k = {k}")
+    return out
+
+
+def _spearman(err: list[float], surv: list[float]) -> tuple[float, float]:
+    from scipy.stats import spearmanr
+
+    if len(err) < 3 or len(set(surv)) < 2 or len(set(err)) < 2:
+        return float("nan"), float("nan")
+    res = spearmanr(err, surv)
+    return float(res.statistic), float(res.pvalue)
+
+
+def rank_correlation_points(runs: dict[int, list[dict[str, Any]]],
+                            errors: dict[tuple[str, int], float]) -> dict[str, Any]:
+    """Spearman ρ over (variant, training seed) points between the seed's mean survival over its kicks
+    (``runs[seed]``'s rows of that variant) and that seed's open-loop error ``errors[(variant, seed)]``.
+
+    Also the variant-level ρ: survival and error each averaged over the seeds first. Points without an
+    error entry or without rows are left out; ρ is NaN with fewer than 3 points or constant inputs.
+    """
+    points = []
+    for seed, rows in sorted(runs.items()):
+        for name, rs in _by_controller(rows).items():
+            if (name, seed) in errors:
+                points.append({"variant": name, "seed": seed, "error": float(errors[(name, seed)]),
+                               "mean_survival": sum(r["survival"] for r in rs) / len(rs)})
+    rho, p = _spearman([q["error"] for q in points], [q["mean_survival"] for q in points])
+    by_var: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for q in points:
+        by_var[q["variant"]].append(q)
+    names = list(by_var)
+    v_err = [sum(q["error"] for q in by_var[n]) / len(by_var[n]) for n in names]
+    v_surv = [sum(q["mean_survival"] for q in by_var[n]) / len(by_var[n]) for n in names]
+    v_rho, v_p = _spearman(v_err, v_surv)
+    return {"points": points, "spearman_rho": rho, "p_value": p, "n": len(points),
+            "variants": {"variants": names, "error": v_err, "mean_survival": v_surv,
+                         "spearman_rho": v_rho, "p_value": v_p, "n": len(names)}}

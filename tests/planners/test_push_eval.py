@@ -87,3 +87,49 @@ def test_eval_push_takes_the_run_folder(tmp_path: Path) -> None:
     assert with_run_folder(PushEvalConfig()).checkpoints == Path("checkpoints")
     with pytest.raises(UserError, match="not a run folder"):
         with_run_folder(PushEvalConfig(run=tmp_path / "nope"))
+
+
+def _rows(surv: dict[str, float], kick: float = 0.8, n: int = 4) -> list[dict]:
+    """One row per controller with survival ``surv[name]`` from ``n`` trials (multiples of 1/n)."""
+    return [summarise(name, "push", kick, [Trial(i < round(s * n), [0.01 * (1 + s)], [0.01 + 0.01 * s])
+                                          for i in range(n)], [0] * n) for name, s in surv.items()]
+
+
+def test_merge_over_training_seeds_gives_the_spread_over_seeds() -> None:
+    from planners.push_report import markdown_table, merge_training_seeds
+
+    runs = {0: _rows({"a": 1.0, "b": 0.25}), 1: _rows({"a": 0.5, "b": 0.25}), 2: _rows({"a": 0.75, "b": 0.25})}
+    pooled = {r["controller"]: r for r in merge_training_seeds(runs)}
+    assert pooled["a"]["survival"] == pytest.approx(0.75) and pooled["a"]["n"] == 12
+    assert pooled["a"]["survival_std"] == pytest.approx(np.std([1.0, 0.5, 0.75]))
+    assert pooled["a"]["survival_training_seeds"] == [1.0, 0.5, 0.75] and pooled["a"]["training_seeds"] == [0, 1, 2]
+    assert pooled["b"]["survival_std"] == 0.0 and pooled["b"]["median_hz_std"] == 0.0
+    assert pooled["a"]["rmse_after_std"] > 0.0
+    table = markdown_table([*pooled.values(), *_rows({"expert": 0.5})])
+    assert "| a | 0.80 | 0.75 ± 0.20 | 12 |" in table and "3 training seeds |" in table
+    assert "| expert | 0.80 | 0.50 ± 0.00 | 4 |" in table and "eval seed groups |" in table
+    with pytest.raises(ValueError, match="expected"):
+        merge_training_seeds({0: _rows({"a": 1.0}), 1: _rows({"b": 1.0})})
+
+
+def test_rank_correlation_over_variant_and_seed_points() -> None:
+    from planners.push_report import kstep_errors, rank_correlation_points
+
+    runs = {0: _rows({"a": 1.0, "b": 0.625, "c": 0.25, "policy": 0.5}, n=8),
+            1: _rows({"a": 0.875, "b": 0.5, "c": 0.0}, n=8)}
+    kstep = [{"variant": v, "seed": s, "k": k, "state_err": e * k}
+             for (v, s, e) in (("a", 0, 0.1), ("b", 0, 0.3), ("c", 0, 0.9), ("a", 1, 0.2), ("b", 1, 0.5), ("c", 1, 1.5))
+             for k in (1, 25)]
+    errors = kstep_errors(kstep, 25)
+    assert errors[("b", 1)] == pytest.approx(12.5)
+    out = rank_correlation_points(runs, errors)
+    assert out["n"] == 6 and {(q["variant"], q["seed"]) for q in out["points"]} == {
+        (v, s) for v in "abc" for s in (0, 1)}
+    assert out["spearman_rho"] == pytest.approx(-1.0) and out["p_value"] < 0.01
+    assert out["variants"]["variants"] == ["a", "b", "c"] and out["variants"]["spearman_rho"] == pytest.approx(-1.0)
+    # the sign is measured, not assumed: error rising with survival gives +1
+    flipped = {key: -e for key, e in errors.items()}
+    assert rank_correlation_points(runs, flipped)["spearman_rho"] == pytest.approx(1.0)
+    assert np.isnan(rank_correlation_points({0: runs[0]}, {("a", 0): 0.1, ("b", 0): 0.2})["spearman_rho"])
+    with pytest.raises(ValueError, match="k = 10"):
+        kstep_errors(kstep, 10)
