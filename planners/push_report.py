@@ -190,3 +190,31 @@ def rank_correlation_points(runs: dict[int, list[dict[str, Any]]],
     return {"points": points, "spearman_rho": rho, "p_value": p, "n": len(points),
             "variants": {"variants": names, "error": v_err, "mean_survival": v_surv,
                          "spearman_rho": v_rho, "p_value": v_p, "n": len(names)}}
+
+
+def pool_eval_sets(*row_lists: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of one checkpoint set evaluated on disjoint eval seed groups (``eval-push --seed`` apart by
+    ≥ 1000·``--seeds``), pooled per (controller, kick) as if one run had all the groups:
+    ``survival`` n-weighted, ``survival_seeds`` concatenated and ``survival_std`` their std, ``n`` summed.
+    ``rmse_after`` is the trial-weighted RMS of the sets' values and ``median_hz`` the trial-weighted mean
+    of their medians (the trials' own samples are not in the rows). A cell missing from a set raises ValueError.
+    """
+    cells: dict[tuple[str, float], list[dict[str, Any]]] = defaultdict(list)
+    for rows in row_lists:
+        for r in rows:
+            cells[(r["controller"], float(r["kick"]))].append(r)
+    out = []
+    for (name, kick), rs in cells.items():
+        if len(rs) != len(row_lists):
+            raise ValueError(f"{name} at kick {kick}: in {len(rs)} of {len(row_lists)} eval sets")
+        n = [int(r["n"]) for r in rs]
+        tot = sum(n)
+        groups = [g for r in rs for g in r.get("survival_seeds", [r["survival"]])]
+        row = dict(rs[0])
+        row.update(survival=sum(r["survival"] * k for r, k in zip(rs, n, strict=True)) / tot, n=tot,
+                   survival_seeds=groups, survival_std=_std(groups),
+                   rmse_after=math.sqrt(sum(r["rmse_after"] ** 2 * k for r, k in zip(rs, n, strict=True)) / tot),
+                   median_hz=sum(r["median_hz"] * k for r, k in zip(rs, n, strict=True)) / tot,
+                   eval_sets=len(rs))
+        out.append(row)
+    return out

@@ -133,3 +133,17 @@ def test_rank_correlation_over_variant_and_seed_points() -> None:
     assert np.isnan(rank_correlation_points({0: runs[0]}, {("a", 0): 0.1, ("b", 0): 0.2})["spearman_rho"])
     with pytest.raises(ValueError, match="k = 10"):
         kstep_errors(kstep, 10)
+
+
+def test_pooling_disjoint_eval_sets_counts_every_trial() -> None:
+    from planners.push_report import pool_eval_sets
+
+    a = summarise("a", "push", 0.8, [Trial(i < 3, [0.04], [0.01]) for i in range(4)], [0, 0, 1, 1])
+    b = summarise("a", "push", 0.8, [Trial(i < 1, [0.16], [0.02]) for i in range(4)], [0, 0, 1, 1])
+    (row,) = pool_eval_sets([a], [b])
+    assert row["survival"] == pytest.approx(0.5) and row["n"] == 8 and row["eval_sets"] == 2
+    assert row["survival_seeds"] == [1.0, 0.5, 0.5, 0.0]
+    assert row["survival_std"] == pytest.approx(np.std([1, 0.5, 0.5, 0]))
+    assert row["rmse_after"] == pytest.approx(np.sqrt(0.1)) and row["median_hz"] == pytest.approx(75.0)
+    with pytest.raises(ValueError, match="1 of 2 eval sets"):
+        pool_eval_sets([a], [])

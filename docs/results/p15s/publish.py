@@ -1,0 +1,118 @@
+"""Publish the issue-15 seeds study (/work/shared_runs/p15s/eval) into docs/results/p15s/.
+
+    python docs/results/p15s/publish.py [EVAL_DIR]
+
+Reads ``shared/push.json`` (expert, policy, oracle: no learned dynamics, evaluated once),
+``seed<k>/push.json`` (the learned variants with training seed k's checkpoints), ``dynamics/eval.json``
+(``loco eval-dynamics`` over the same checkpoints) and ``plan_s<k>.jsonl`` (nominal tracking), and writes
+push.json (shared rows + rows pooled over training seeds), push_per_seed.json, push_table.md,
+push_survival.png, kstep.csv, kstep_table.md, rank_correlation.json and nominal.md / nominal.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from planners.push_report import (
+    kstep_errors,
+    load_rows,
+    markdown_table,
+    merge_training_seeds,
+    rank_correlation_points,
+    survival_figure,
+)
+
+HERE = Path(__file__).resolve().parent
+KS = (1, 10, 25)
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def main(ev: Path) -> None:
+    seeds = sorted(int(p.parent.name[4:]) for p in ev.glob("seed*/push.json"))
+    runs = {k: load_rows(ev / f"seed{k}" / "push.json") for k in seeds}
+    # only the (controller, kick) cells every seed has (a seed still running leaves a partial set out)
+    common = set.intersection(*({(r["controller"], r["kick"]) for r in rows} for rows in runs.values()))
+    runs = {k: [r for r in rows if (r["controller"], r["kick"]) in common] for k, rows in runs.items()}
+    shared = load_rows(ev / "shared" / "push.json") if (ev / "shared" / "push.json").is_file() else []
+    pooled = merge_training_seeds(runs)
+    rows = shared + sorted(pooled, key=lambda r: (r["controller"], r["kick"]))
+    _write(HERE / "push.json", json.dumps(rows, indent=1))
+    per_seed = [{**r, "training_seed": k} for k, rs in runs.items() for r in rs]
+    _write(HERE / "push_per_seed.json", json.dumps(per_seed, indent=1))
+    _write(HERE / "push_table.md", markdown_table(rows) + "\n")
+    survival_figure(rows, HERE / "push_survival.png",
+                    title=f"survival after a sideways kick (learned: mean ± std over {len(seeds)} training seeds)")
+
+    dyn = json.loads((ev / "dynamics" / "eval.json").read_text())
+    kstep = dyn["kstep"]
+    with open(HERE / ".kstep.csv.tmp", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(kstep[0]))
+        w.writeheader()
+        w.writerows(kstep)
+    (HERE / ".kstep.csv.tmp").replace(HERE / "kstep.csv")
+    variants = list(dict.fromkeys(r["variant"] for r in kstep))
+    lines = ["| variant | " + " | ".join(f"k = {k}" for k in KS) + " |", "|---|" + "---|" * len(KS)]
+    for v in variants:
+        cells = []
+        for k in KS:
+            xs = [r["state_err"] for r in kstep if r["variant"] == v and int(r["k"]) == k]
+            cells.append(f"{np.mean(xs):.3g} ± {np.std(xs):.2g} ({len(xs)})")
+        lines.append(f"| {v} | " + " | ".join(cells) + " |")
+    _write(HERE / "kstep_table.md", "Normalised open-loop state error, mean ± std over training seeds (n seeds)\n\n"
+           + "\n".join(lines) + "\n")
+
+    kicks = sorted({r["kick"] for rs in runs.values() for r in rs})
+    rank = {}
+    for k in KS:
+        err = kstep_errors(kstep, k)
+        rank[f"k{k}"] = {"kicks": kicks, **rank_correlation_points(runs, err)}
+        for kick in kicks:
+            one = {s: [r for r in rs if r["kick"] == kick] for s, rs in runs.items()}
+            rank[f"k{k}_kick{kick}"] = {"kicks": [kick], **rank_correlation_points(one, err)}
+    _write(HERE / "rank_correlation.json", json.dumps(rank, indent=1))
+
+    nominal = []
+    for p in sorted(ev.glob("plan_s*.jsonl")):
+        for line in p.read_text().splitlines():
+            if line.startswith("{"):
+                r = json.loads(line)
+                if "rmse_lin_vel_xy" in r:
+                    nominal.append({"training_seed": int(p.stem[6:]), **r})
+    _write(HERE / "nominal.json", json.dumps(nominal, indent=1))
+    out = ["| controller | lin. RMSE (m/s) | yaw RMSE (rad/s) | falls | lin. vs π_θ | yaw vs π_θ | median Hz | seeds |",
+           "|---|---|---|---|---|---|---|---|"]
+    for v in dict.fromkeys(r["variant"] for r in nominal):
+        rs = [r for r in nominal if r["variant"] == v]
+        rel_lin, rel_yaw = [], []
+        for r in rs:
+            base = [b for b in nominal if b["variant"] == "policy" and b["training_seed"] == r["training_seed"]]
+            if base:
+                rel_lin.append(r["rmse_lin_vel_xy"] / base[0]["rmse_lin_vel_xy"] - 1)
+                rel_yaw.append(r["rmse_yaw_rate"] / base[0]["rmse_yaw_rate"] - 1)
+        lin = [r["rmse_lin_vel_xy"] for r in rs]
+        yaw = [r["rmse_yaw_rate"] for r in rs]
+        falls = sum(round(r["fall_rate"] * r["episodes"]) for r in rs)
+        out.append(f"| {v} | {np.mean(lin):.3f} ± {np.std(lin):.3f} | {np.mean(yaw):.3f} ± {np.std(yaw):.3f} | "
+                   f"{falls}/{sum(r['episodes'] for r in rs)} | {100 * np.mean(rel_lin):+.0f} ± {100 * np.std(rel_lin):.0f} % | "
+                   f"{100 * np.mean(rel_yaw):+.0f} ± {100 * np.std(rel_yaw):.0f} % | "
+                   f"{np.median([r['median_hz'] for r in rs]):.0f} | {sorted(r['training_seed'] for r in rs)} |")
+    _write(HERE / "nominal.md", "Nominal tracking (`loco plan --preset realtime --episodes 3 --seconds 10`), "
+           "mean ± std over training seeds; 'vs π_θ' pairs each seed with the π_θ run of the same call\n\n"
+           + "\n".join(out) + "\n")
+    print(json.dumps({k: {"rho": v["spearman_rho"], "p": v["p_value"], "n": v["n"],
+                          "variant_rho": v["variants"]["spearman_rho"], "variant_p": v["variants"]["p_value"]}
+                      for k, v in rank.items()}, indent=1))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("/work/shared_runs/p15s/eval"))
