@@ -1,6 +1,10 @@
 """Publish the issue-15 seeds study (/work/shared_runs/p15s/eval) into docs/results/p15s/.
 
-    python docs/results/p15s/publish.py [EVAL_DIR]
+    python docs/results/p15s/publish.py EVAL_DIR [EVAL_DIR2 ...]
+
+Further eval dirs hold the same checkpoints evaluated on other eval seed groups (``eval-push --seed``);
+their rows are pooled with the first's (:func:`planners.push_report.pool_eval_sets`), only for the
+(controller, kick) cells every dir has.
 
 Reads ``shared/push.json`` (expert, policy, oracle: no learned dynamics, evaluated once),
 ``seed<k>/push.json`` (the learned variants with training seed k's checkpoints), ``dynamics/eval.json``
@@ -23,6 +27,7 @@ from planners.push_report import (
     load_rows,
     markdown_table,
     merge_training_seeds,
+    pool_eval_sets,
     rank_correlation_points,
     survival_figure,
 )
@@ -37,13 +42,33 @@ def _write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def main(ev: Path) -> None:
+def _common(row_lists: list[list[dict]]) -> list[list[dict]]:
+    """Each list cut to the (controller, kick) cells every list has (a run still going leaves some out)."""
+    keep = set.intersection(*({(r["controller"], r["kick"]) for r in rows} for rows in row_lists))
+    return [[r for r in rows if (r["controller"], r["kick"]) in keep] for rows in row_lists]
+
+
+def _cells(rows: list[dict]) -> set[tuple[str, float]]:
+    return {(r["controller"], r["kick"]) for r in rows}
+
+
+def _read(e: Path, sub: str) -> list[dict]:
+    return load_rows(e / sub / "push.json") if (e / sub / "push.json").is_file() else []
+
+
+def main(evs: list[Path]) -> None:
+    ev = evs[0]
     seeds = sorted(int(p.parent.name[4:]) for p in ev.glob("seed*/push.json"))
-    runs = {k: load_rows(ev / f"seed{k}" / "push.json") for k in seeds}
-    # only the (controller, kick) cells every seed has (a seed still running leaves a partial set out)
-    common = set.intersection(*({(r["controller"], r["kick"]) for r in rows} for rows in runs.values()))
-    runs = {k: [r for r in rows if (r["controller"], r["kick"]) in common] for k, rows in runs.items()}
-    shared = load_rows(ev / "shared" / "push.json") if (ev / "shared" / "push.json").is_file() else []
+    first = _common([_read(ev, f"seed{k}") for k in seeds])
+    cells = _cells(first[0])
+    # a later eval set counts only once every seed has all of the first set's cells in it
+    used = [e for e in evs[1:] if all(cells <= _cells(_read(e, f"seed{k}")) for k in seeds)]
+    runs = {k: pool_eval_sets(rows, *([r for r in _read(e, f"seed{k}") if (r["controller"], r["kick"]) in cells]
+                                      for e in used)) for k, rows in zip(seeds, first, strict=True)}
+    shared = []  # per (controller, kick): every eval set that has it
+    for cell in sorted({c for e in evs for c in _cells(_read(e, "shared"))}):
+        sets = [[r for r in _read(e, "shared") if (r["controller"], r["kick"]) == cell] for e in evs]
+        shared += pool_eval_sets(*[x for x in sets if x])
     pooled = merge_training_seeds(runs)
     rows = shared + sorted(pooled, key=lambda r: (r["controller"], r["kick"]))
     _write(HERE / "push.json", json.dumps(rows, indent=1))
@@ -102,8 +127,9 @@ def main(ev: Path) -> None:
         lin = [r["rmse_lin_vel_xy"] for r in rs]
         yaw = [r["rmse_yaw_rate"] for r in rs]
         falls = sum(round(r["fall_rate"] * r["episodes"]) for r in rs)
+        n_ep = sum(r["episodes"] for r in rs)
         out.append(f"| {v} | {np.mean(lin):.3f} ± {np.std(lin):.3f} | {np.mean(yaw):.3f} ± {np.std(yaw):.3f} | "
-                   f"{falls}/{sum(r['episodes'] for r in rs)} | {100 * np.mean(rel_lin):+.0f} ± {100 * np.std(rel_lin):.0f} % | "
+                   f"{falls}/{n_ep} | {100 * np.mean(rel_lin):+.0f} ± {100 * np.std(rel_lin):.0f} % | "
                    f"{100 * np.mean(rel_yaw):+.0f} ± {100 * np.std(rel_yaw):.0f} % | "
                    f"{np.median([r['median_hz'] for r in rs]):.0f} | {sorted(r['training_seed'] for r in rs)} |")
     _write(HERE / "nominal.md", "Nominal tracking (`loco plan --preset realtime --episodes 3 --seconds 10`), "
@@ -115,4 +141,4 @@ def main(ev: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("/work/shared_runs/p15s/eval"))
+    main([Path(a) for a in sys.argv[1:]] or [Path("/work/shared_runs/p15s/eval")])
