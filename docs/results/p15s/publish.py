@@ -2,9 +2,10 @@
 
     python docs/results/p15s/publish.py EVAL_DIR [EVAL_DIR2 ...]
 
-Further eval dirs hold the same checkpoints evaluated on other eval seed groups (``eval-push --seed``);
-their rows are pooled with the first's (:func:`planners.push_report.pool_eval_sets`), only for the
-(controller, kick) cells every dir has.
+Further eval dirs hold the same checkpoints evaluated on other eval seed groups (``eval-push --seed``)
+or at other kicks; per (controller, kick) the rows of every dir that has the cell (for every training
+seed) are pooled (:func:`planners.push_report.pool_eval_sets`). The first dir holds the dynamics and
+nominal results.
 
 Reads ``shared/push.json`` (expert, policy, oracle: no learned dynamics, evaluated once),
 ``seed<k>/push.json`` (the learned variants with training seed k's checkpoints), ``dynamics/eval.json``
@@ -56,15 +57,43 @@ def _read(e: Path, sub: str) -> list[dict]:
     return load_rows(e / sub / "push.json") if (e / sub / "push.json").is_file() else []
 
 
+def _scatter(rank: dict, path: Path) -> None:
+    """Mean survival (over the kicks) against 25-step open-loop error, one point per (variant, training seed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    for v in dict.fromkeys(q["variant"] for q in rank["points"]):
+        qs = [q for q in rank["points"] if q["variant"] == v]
+        ax.scatter([q["error"] for q in qs], [q["mean_survival"] for q in qs], label=v)
+    ax.set_xscale("log")
+    ax.set_xlabel("25-step normalised open-loop state error")
+    ax.set_ylabel(f"survival, mean over kicks {rank['kicks']}")
+    ax.set_title(f"Spearman ρ = {rank['spearman_rho']:.2f} (p = {rank['p_value']:.2f}, n = {rank['n']}); "
+                 f"variants ρ = {rank['variants']['spearman_rho']:.2f}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def main(evs: list[Path]) -> None:
     ev = evs[0]
     seeds = sorted(int(p.parent.name[4:]) for p in ev.glob("seed*/push.json"))
-    first = _common([_read(ev, f"seed{k}") for k in seeds])
-    cells = _cells(first[0])
-    # a later eval set counts only once every seed has all of the first set's cells in it
-    used = [e for e in evs[1:] if all(cells <= _cells(_read(e, f"seed{k}")) for k in seeds)]
-    runs = {k: pool_eval_sets(rows, *([r for r in _read(e, f"seed{k}") if (r["controller"], r["kick"]) in cells]
-                                      for e in used)) for k, rows in zip(seeds, first, strict=True)}
+    sets = {e: [_read(e, f"seed{k}") for k in seeds] for e in evs}
+    # a cell counts in an eval set only when every training seed has it there (same kicks for every seed)
+    held = {e: set.intersection(*(_cells(rows) for rows in per)) for e, per in sets.items()}
+    runs = {}
+    for i, k in enumerate(seeds):
+        runs[k] = []
+        for cell in sorted(set.union(*held.values())):
+            parts = [[r for r in sets[e][i] if (r["controller"], r["kick"]) == cell] for e in evs if cell in held[e]]
+            runs[k] += pool_eval_sets(*parts)
     shared = []  # per (controller, kick): every eval set that has it
     for cell in sorted({c for e in evs for c in _cells(_read(e, "shared"))}):
         sets = [[r for r in _read(e, "shared") if (r["controller"], r["kick"]) == cell] for e in evs]
@@ -76,7 +105,7 @@ def main(evs: list[Path]) -> None:
     _write(HERE / "push_per_seed.json", json.dumps(per_seed, indent=1))
     _write(HERE / "push_table.md", markdown_table(rows) + "\n")
     survival_figure(rows, HERE / "push_survival.png",
-                    title=f"survival after a sideways kick (learned: mean ± std over {len(seeds)} training seeds)")
+                    title=f"survival after a kick (learned: ± over {len(seeds)} training seeds)")
 
     dyn = json.loads((ev / "dynamics" / "eval.json").read_text())
     kstep = dyn["kstep"]
@@ -105,6 +134,7 @@ def main(evs: list[Path]) -> None:
             one = {s: [r for r in rs if r["kick"] == kick] for s, rs in runs.items()}
             rank[f"k{k}_kick{kick}"] = {"kicks": [kick], **rank_correlation_points(one, err)}
     _write(HERE / "rank_correlation.json", json.dumps(rank, indent=1))
+    _scatter(rank["k25"], HERE / "rank_k25.png")
 
     nominal = []
     for p in sorted(ev.glob("plan_s*.jsonl")):
