@@ -8,7 +8,11 @@ collector, totals, missing and quarantined batches and lost collectors (read fro
 ``manifest.json``). When all collectors are done the recorder finishes (``--until-collectors-stop K``),
 and the launcher prints the recorder's JSON summary as its last line and exits with its status.
 
-Every argument (and an expert checkpoint's sha256) is checked before a process starts. When a child
+With ``--policy planner`` each collector is ``loco collect-planner`` (the MPPI planner's own closed
+loop over ``--variant`` from ``--checkpoints``, ``apps/collect_planner.py``) instead of ``loco collect``;
+its rows land in the same archive schema, named ``planner:<variant>/<version>+dreamer/<version>+<preset>``.
+
+Every argument (and an expert's or the planner's checkpoints' sha256) is checked before a process starts. When a child
 dies, the launcher prints its own summary line (``"exit": "recorder_died"`` when the recorder left
 none) and one stderr line naming the child, its exit status and the last line of its log, and exits
 non-zero. A collector that no recorder confirmed leaves its spool in ``logs/spool-<collector>``
@@ -17,6 +21,8 @@ non-zero. A collector that no recorder confirmed leaves its spool in ``logs/spoo
 Example::
 
     loco launch --collectors 3 --envs 4 --policy scripted --transitions 20000
+    loco launch --collectors 1 --envs 2 --policy planner --checkpoints runs/demo/checkpoints --variant bnn \
+        --push kick --transitions 4000
 """
 
 from __future__ import annotations
@@ -28,10 +34,12 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from datetime import datetime
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import IO, Annotated, Any, Literal
+
+import tyro
 
 from collectors.policies import PolicyKind
 from pipeline.bus import free_port, tcp_endpoint
@@ -39,7 +47,11 @@ from pipeline.cliutil import entry_point, last_json_line, parse
 from pipeline.errors import UserError
 from pipeline.provenance import packages_root
 from pipeline.sim.config import PushKind
+from planners.collect import PlannerPolicyConfig
 from schemas import ID_PATTERN, RunManifest, SchemaError
+
+LaunchPolicy = Literal[PolicyKind, "planner"]
+"""``loco collect``'s policies, or ``planner``: collectors run ``loco collect-planner``."""
 
 
 @dataclass(frozen=True)
@@ -54,8 +66,8 @@ class LaunchConfig:
     """Number of collector processes."""
     envs: int = 4
     """Robots per collector."""
-    policy: PolicyKind = "scripted"
-    """Collector policy."""
+    policy: LaunchPolicy = "scripted"
+    """Collector policy (``planner``: the MPPI planner's closed loop, options below)."""
     checkpoint: Path | None = None
     """Expert checkpoint directory (with --policy expert)."""
     noise: float = 0.0
@@ -86,6 +98,24 @@ class LaunchConfig:
     """After a stop request, how long each child may take before SIGTERM, then SIGKILL."""
     progress: bool = True
     """Show the progress line on stderr."""
+    planner: Annotated[PlannerPolicyConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PlannerPolicyConfig)
+    """With ``--policy planner``: the planner every collector runs."""
+
+
+def planner_args(cfg: PlannerPolicyConfig) -> list[str]:
+    """``loco collect-planner`` flags for the options of ``cfg`` that differ from the defaults."""
+    default = PlannerPolicyConfig()
+    args: list[str] = []
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        if value == getattr(default, f.name):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(value, bool):
+            args.append(flag if value else "--no-" + f.name.replace("_", "-"))
+        else:
+            args += [flag, str(value)]
+    return args
 
 
 @dataclass
@@ -207,9 +237,12 @@ def _check(cfg: LaunchConfig, run_id: str) -> None:
         raise UserError("--port must be in 0..65535")
     if cfg.noise < 0:
         raise UserError(f"--noise must be >= 0, got {cfg.noise}")
+    if cfg.policy == "planner" and cfg.checkpoint is not None:
+        raise UserError("--checkpoint names an expert; the planner's models come from --checkpoints ROOT")
     for i in range(cfg.collectors):
         check_config(CollectConfig(
-            run_id=run_id, collector_id=f"c{i}", envs=cfg.envs, policy=cfg.policy, checkpoint=cfg.checkpoint,
+            run_id=run_id, collector_id=f"c{i}", envs=cfg.envs,
+            policy="expert" if cfg.policy == "planner" else cfg.policy, checkpoint=cfg.checkpoint,
             noise=cfg.noise, batch=cfg.batch, transitions=cfg.transitions, seconds=cfg.seconds, seed=cfg.seed + i,
             **({} if cfg.episode_s is None else {"episode_s": cfg.episode_s}),
         ))
@@ -217,6 +250,10 @@ def _check(cfg: LaunchConfig, run_id: str) -> None:
                           until_collectors_stop=cfg.collectors))
     if cfg.policy == "expert":  # loads and verifies the checkpoint (sha256) as each collector will
         load_policy(cfg.policy, cfg.checkpoint, 1, cfg.noise, cfg.seed)
+    elif cfg.policy == "planner":  # the same for every model the planner loads
+        from planners.collect import load_planner_policy
+
+        load_planner_policy(cfg.planner).close()
     if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
         raise UserError(f"--out {cfg.out} is not a directory")
 
@@ -271,9 +308,13 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
     children.append(recorder)
     collectors = []
     for i in range(cfg.collectors):
-        args = ["collect", "--run-id", run_id, "--collector-id", f"c{i}", "--envs", str(cfg.envs),
-                "--policy", cfg.policy, "--noise", str(cfg.noise), "--batch", str(cfg.batch),
-                "--seed", str(cfg.seed + i), "--spool-dir", str(log_dir / f"spool-c{i}"), *bus]
+        if cfg.policy == "planner":
+            args = ["collect-planner", *planner_args(cfg.planner)]
+        else:
+            args = ["collect", "--policy", cfg.policy]
+        args += ["--run-id", run_id, "--collector-id", f"c{i}", "--envs", str(cfg.envs),
+                 "--noise", str(cfg.noise), "--batch", str(cfg.batch),
+                 "--seed", str(cfg.seed + i), "--spool-dir", str(log_dir / f"spool-c{i}"), *bus]
         if cfg.checkpoint is not None:
             args += ["--checkpoint", str(cfg.checkpoint)]
         if cfg.episode_s is not None:

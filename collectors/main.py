@@ -35,7 +35,7 @@ import numpy as np
 import tyro
 
 from collectors.batcher import Batcher
-from collectors.policies import PolicyKind, load_policy
+from collectors.policies import CollectorPolicy, PolicyKind, load_policy
 from collectors.publisher import CollectorBus, PublishConfig
 from collectors.spool import Spool
 from pipeline.bus import BusConfig, open_session
@@ -94,7 +94,7 @@ class CollectConfig:
     bus: Annotated[BusConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=BusConfig)
 
 
-class _StopFlag:
+class StopFlag:
     """Set by SIGINT / SIGTERM; the second signal also cuts the linger short."""
 
     def __init__(self) -> None:
@@ -146,15 +146,27 @@ def collector_env_config(cfg: CollectConfig, obs: Any = None) -> Any:
                      randomization=with_pushes(RandomizationConfig(), cfg.push, cfg.push_interval_s), **kw)
 
 
-def collect(cfg: CollectConfig, stop: _StopFlag | None = None) -> dict[str, Any]:
-    """Run the collector until done; returns the summary that ``main`` prints."""
+def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorPolicy | None = None) -> dict[str, Any]:
+    """Run the collector until done; returns the summary that ``main`` prints.
+
+    Args:
+        cfg: the collector's options.
+        stop: the stop flag (SIGINT / SIGTERM); default a fresh one.
+        policy: drive the robots with this policy (for ``cfg.envs`` robots; its ``info`` names it in the
+            data and gives the env's observation config) instead of ``cfg.policy`` / ``cfg.checkpoint``:
+            how a room above ``collectors`` (``loco collect-planner``) runs its own policy here.
+    """
     from pipeline.sim.env import Go1BatchEnv
 
     check_config(cfg)
-    stop = stop or _StopFlag()
-    policy = load_policy(cfg.policy, cfg.checkpoint, cfg.envs, cfg.noise, cfg.seed)
+    stop = stop or StopFlag()
+    if policy is None:
+        policy = load_policy(cfg.policy, cfg.checkpoint, cfg.envs, cfg.noise, cfg.seed)
+    elif policy.num_envs != cfg.envs:
+        raise ValueError(f"the policy drives {policy.num_envs} robots, the collector {cfg.envs}")
     env_cfg = collector_env_config(cfg, policy.info.obs_config)
     env = Go1BatchEnv(env_cfg)
+    policy.bind(env)
     reward_terms = tuple(env.reward_terms)
     batcher = Batcher(cfg.envs, cfg.batch, env.obs_dim, len(reward_terms))
     steps_wanted = None if cfg.transitions is None else -(-cfg.transitions // cfg.envs)
@@ -278,9 +290,13 @@ def main(argv: list[str]) -> int:
     """``loco collect``: prints one JSON summary line on stdout."""
     cfg = parse(CollectConfig, argv, "loco collect", description=__doc__.split("\n\n")[0])
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>` dumps stacks
-    stop = _StopFlag()
+    stop = StopFlag()
     stop.install()
-    summary = collect(cfg, stop)
+    return finish(cfg, collect(cfg, stop))
+
+
+def finish(cfg: CollectConfig, summary: dict[str, Any]) -> int:
+    """Print the summary line (stdout) and, if batches were spooled, the stderr line; the exit status."""
     print(json.dumps(summary), flush=True)
     if summary["reason"] == "error":
         return 1

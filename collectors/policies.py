@@ -9,6 +9,11 @@ the executed and the noiseless policy action (the latter goes into the ``policy_
 * ``expert``: the PPO expert, ``learners.ppo.policy.load_actor(checkpoint)`` (the store's search path:
   this checkpoint, else the shipped expert; weights loaded with ``torch.load(weights_only=True)``);
   imported lazily, since the learners package is optional here.
+
+Any other base policy can be wrapped and handed to ``collectors.main.collect(cfg, policy=...)``
+(``loco collect-planner`` does so with the MPPI planner): a base may also have ``bind(env)``
+(called once the collector built its env, for policies that read the simulator's state) and
+``executed(action)`` (told the applied actions, noise included, right before the env steps).
 """
 
 from __future__ import annotations
@@ -77,12 +82,21 @@ class CollectorPolicy:
         if reset is not None:
             reset(ids)
 
+    def bind(self, env: object) -> None:
+        """Hand the collector's env to a base policy that reads the simulator (``base.bind``), if it has one."""
+        bind: Callable[[object], None] | None = getattr(self.base, "bind", None)
+        if bind is not None:
+            bind(env)
+
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(action, policy_action)``, both Shape (N, 12): executed (noisy) and noiseless."""
+        """``(action, policy_action)``, both Shape (N, 12): executed (noisy) and noiseless. A base with
+        ``executed(action)`` is told the executed one."""
         clean = np.asarray(self.base(obs), dtype=np.float64).reshape(self.num_envs, go1.NUM_JOINTS)
-        if self.noise_std == 0.0:
-            return clean, clean
-        return clean + self.noise_std * self.rng.standard_normal(clean.shape), clean
+        action = clean if self.noise_std == 0.0 else clean + self.noise_std * self.rng.standard_normal(clean.shape)
+        executed: Callable[[np.ndarray], None] | None = getattr(self.base, "executed", None)
+        if executed is not None:
+            executed(action)
+        return action, clean
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Executed actions, Shape (N, 12)."""

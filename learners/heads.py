@@ -346,15 +346,23 @@ class DreamerHeads(nn.Module):
         return self.policy(obs)
 
     def losses(self, obs: Tensor, q: Tensor, qd: Tensor, action: Tensor, command: Tensor,
-               policy_target: Tensor, reward: Tensor, value_target: Tensor) -> dict[str, Tensor]:
+               policy_target: Tensor, reward: Tensor, value_target: Tensor,
+               policy_weight: Tensor | None = None) -> dict[str, Tensor]:
         """Normalised MSE of each head: ``policy``, ``reward``, ``value`` (scalars); shapes as in
         the methods above, reward / value_target (B,). (q, qd) is the step's start state and ``obs``
-        its observation (the context, previous action and clock, is read from it)."""
+        its observation (the context, previous action and clock, is read from it). ``policy_weight``
+        (B,) weights the rows of the policy loss (0: not imitated; the loss is the weighted mean, 0
+        when no row has weight)."""
         prev, phase = obs_context(obs)
         r_n = self._reward_n(q, qd, action, command, prev, phase)
         v_n = self._value_n(q, qd, command, prev, phase)
+        err = (self._policy_n(obs) - self.act_norm(policy_target)).square()
+        if policy_weight is None:
+            policy = err.mean()
+        else:
+            policy = (err.mean(-1) * policy_weight).sum() / policy_weight.sum().clamp_min(1.0)
         return {
-            "policy": (self._policy_n(obs) - self.act_norm(policy_target)).square().mean(),
+            "policy": policy,
             "reward": (r_n - (reward - self.reward_mean) / self.reward_scale).square().mean(),
             "value": (v_n - (value_target - self.value_mean) / self.value_scale).square().mean(),
         }

@@ -5,7 +5,14 @@ Examples::
     loco learn runs/demo --variant lnn_fd --steps 2000 --seed 0
     loco learn runs/demo --all --max-transitions 10000
     loco learn runs/live --variant bnn --follow --publish-every-s 60
+    loco learn runs/pushA --extra-archives runs/planA --variant dreamer --no-clone-extra
     torchrun --nproc-per-node 2 .venv/bin/loco learn runs/demo --variant bnn
+
+``--extra-archives`` adds more run folders' rows to the data set (e.g. planner-collected episodes
+from ``loco launch --policy planner``, to retrain the dreamer's value on the states the planner
+visits). Their collectors are renamed ``<folder>.<collector>``, so their episodes never collide with
+the first archive's and the first archive's episodes keep their train / val / test split; the
+normalisation is computed over the training rows of all of them.
 
 Each run writes ``<checkpoints>/<variant>/<version>/`` (default ``runs/<id>/checkpoints``: weights,
 manifest, ``metrics.csv``) and
@@ -100,6 +107,12 @@ class LearnConfig:
     """Show a tqdm progress bar."""
     select: Annotated[CollectorSelection, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectorSelection)
     """Which collectors of the archive to train on (``--collectors`` / ``--exclude-collectors``)."""
+    extra_archives: tuple[Path, ...] = ()
+    """More run folders (or segments / ``.npz``) whose rows join the data set, all their collectors,
+    renamed ``<folder>.<collector>``; not with ``--follow``."""
+    clone_extra: bool = True
+    """The dreamer's cloned policy π_θ also imitates the extra archives' ``policy_action``;
+    ``--no-clone-extra``: π_θ clones only the first archive's (its reward and value heads train on all rows)."""
 
 
 def finished_files(archive: Path) -> list[Path]:
@@ -118,10 +131,59 @@ def _fingerprint(files: list[Path]) -> tuple[tuple[str, int], ...]:
     return tuple((f.name, f.stat().st_size) for f in files)
 
 
+def extra_prefix(archive: Path) -> str:
+    """The collector-name prefix of an extra archive's rows: its folder (or file stem) name."""
+    archive = Path(archive)
+    return archive.stem if archive.is_file() else archive.resolve().name
+
+
+def merged_columns(cfg: LearnConfig) -> tuple[dict[str, np.ndarray], str]:
+    """The columns of ``cfg.archive`` followed by those of every ``cfg.extra_archives`` (collectors
+    renamed ``<prefix>.<collector>``; the columns all of them have), and one hash over all of them."""
+    import hashlib
+
+    cols, h = load_columns(cfg.archive, select=cfg.select)
+    parts, hashes = [cols], [h]
+    for extra in cfg.extra_archives:
+        more, h = load_columns(extra)
+        n = len(more["step"])
+        names = np.asarray(more.get("collector_id", np.array(["c0"] * n))).astype(str)
+        more["collector_id"] = np.char.add(f"{extra_prefix(extra)}.", names)
+        parts.append(more)
+        hashes.append(h)
+    n0 = len(cols["step"])
+    if "collector_id" not in cols:
+        cols["collector_id"] = np.array(["c0"] * n0)
+    keys = set.intersection(*(set(p) for p in parts))
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    data_hash = "sha256:" + hashlib.sha256("\n".join(hashes).encode()).hexdigest()
+    return merged, data_hash
+
+
+def check_extra_archives(cfg: LearnConfig) -> None:
+    """Raise :class:`UserError` for extra archives ``loco learn`` cannot merge."""
+    if not cfg.extra_archives:
+        return
+    if cfg.follow:
+        raise UserError("--extra-archives cannot be combined with --follow")
+    prefixes = [extra_prefix(a) for a in cfg.extra_archives]
+    for archive in cfg.extra_archives:
+        if not Path(archive).exists():
+            raise UserError(f"no run folder or archive at {archive} (--extra-archives)")
+        if Path(archive).resolve() == Path(cfg.archive).resolve():
+            raise UserError(f"--extra-archives {archive} is the first archive")
+    if len(set(prefixes)) != len(prefixes):
+        raise UserError(f"--extra-archives need distinct folder names, got {', '.join(prefixes)}")
+
+
 def load_dataset(cfg: LearnConfig, files: list[Path] | None = None) -> OfflineDataset:
-    """The data set of ``cfg.archive`` (only ``files`` if given: the finished segments)."""
+    """The data set of ``cfg.archive`` (only ``files`` if given: the finished segments), plus the rows
+    of ``cfg.extra_archives``."""
     dcfg = DatasetConfig(val_fraction=cfg.val_fraction, test_fraction=cfg.test_fraction,
                          max_transitions=cfg.max_transitions, memmap_dir=cfg.memmap_dir)
+    if files is None and cfg.extra_archives:
+        cols, data_hash = merged_columns(cfg)
+        return OfflineDataset.from_columns(cols, dcfg, data_hash)
     if files is None:
         return OfflineDataset.from_archive(cfg.archive, dcfg, select=cfg.select)
     if not files:
@@ -156,6 +218,8 @@ def _publish(cfg: LearnConfig, trainer: Trainer, ds: OfflineDataset, ctx: ddp.Di
         "train": asdict(_train_config(cfg, variant)),
         "seed": cfg.seed,
         "archive": str(cfg.archive),
+        "extra_archives": [str(a) for a in cfg.extra_archives],
+        "clone_extra": cfg.clone_extra,
         "max_transitions": cfg.max_transitions,
         "rollout_horizon": cfg.rollout_horizon,
         "init_from": None if cfg.init_from is None else str(cfg.init_from),
@@ -196,11 +260,20 @@ def _init_from(task: Any, path: Path) -> None:
     task.model.load_state_dict(ck.state_dict)
 
 
+def clone_collectors(cfg: LearnConfig, ds: OfflineDataset) -> tuple[str, ...] | None:
+    """The collectors whose ``policy_action`` π_θ imitates: None (all) unless ``--no-clone-extra``."""
+    if cfg.clone_extra or not cfg.extra_archives:
+        return None
+    extra = tuple(f"{extra_prefix(a)}." for a in cfg.extra_archives)
+    return tuple(c for c in ds.collectors if not c.startswith(extra))
+
+
 def train_one(cfg: LearnConfig, variant: str, ds: OfflineDataset, ctx: ddp.DistContext) -> Path | None:
     """Train ``variant`` for :func:`steps_for` steps; rank 0 writes the checkpoint (returns its directory)."""
     torch.manual_seed(cfg.seed)
     t0 = time.monotonic()
-    task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon)
+    task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon,
+                     clone_collectors=clone_collectors(cfg, ds))
     if cfg.init_from is not None:
         _init_from(task, cfg.init_from)
     torch.manual_seed(cfg.seed * 1000 + ctx.rank)  # per-rank sampling stream
@@ -275,6 +348,7 @@ def run(cfg: LearnConfig) -> list[Path]:
         raise FileNotFoundError(f"no run folder or archive at {cfg.archive}")
     if cfg.checkpoints is None:
         cfg = replace(cfg, checkpoints=sub(cfg.archive, "checkpoints"))
+    check_extra_archives(cfg)
     writable_dir(cfg.checkpoints)  # an unwritable checkpoint root fails now, not after training
     check_device(cfg.device)
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:

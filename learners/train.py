@@ -227,17 +227,23 @@ class ActuatorTask(Task):
 
 
 class DreamerTask(Task):
-    """Cloned policy, reward model and value function, trained together (sum of the three losses)."""
+    """Cloned policy, reward model and value function, trained together (sum of the three losses).
+
+    ``clone_collectors`` (names of ``ds.collectors``): π_θ imitates only these collectors' rows (e.g.
+    the expert's, not the planner's); None: every row. Reward and value train on every row.
+    """
 
     variant = "dreamer"
 
-    def __init__(self, ds: OfflineDataset, model_cfg: DreamerConfig | None = None, hidden: int = 256) -> None:
+    def __init__(self, ds: OfflineDataset, model_cfg: DreamerConfig | None = None, hidden: int = 256,
+                 clone_collectors: tuple[str, ...] | None = None) -> None:
         from dataclasses import replace
 
         cfg = model_cfg or DreamerConfig(hidden=(hidden, hidden), context=True)
         self.model_cfg = replace(cfg, n_obs=ds.obs_dim)
         self.model = DreamerHeads(self.model_cfg)
         self.ds = ds
+        self.clone_collectors = clone_collectors
         self.bootstrap: Tensor | None = None
         self.set_dataset(ds)
         self.model.set_normalization(ds.stats, self.value_target[ds.index["train"]])
@@ -245,6 +251,13 @@ class DreamerTask(Task):
     def set_dataset(self, ds: OfflineDataset) -> None:
         self.ds = ds
         self.bootstrap = None
+        self.clone_weight: Tensor | None = None
+        """Per row of ``ds.td``: 1 where π_θ imitates the row's policy_action, else 0 (None: all rows)."""
+        if self.clone_collectors is not None:
+            chosen = [i for i, name in enumerate(ds.collectors) if name in set(self.clone_collectors)]
+            if not chosen:
+                raise UserError("the cloned policy would imitate no collector (--no-clone-extra with only extra rows)")
+            self.clone_weight = torch.isin(ds.td["collector"], torch.tensor(chosen)).float()
         self._returns()
 
     def _returns(self) -> None:
@@ -271,9 +284,11 @@ class DreamerTask(Task):
 
     def _parts(self, model: nn.Module, td: TensorDict) -> dict[str, Tensor]:
         q, qd = split_state(td["state"])
-        target = self.value_target[td["row"].cpu()].to(td.device)
+        rows = td["row"].cpu()
+        target = self.value_target[rows].to(td.device)
+        weight = None if self.clone_weight is None else self.clone_weight[rows].to(td.device)
         return model.losses(td["observation"], q, qd, td["action"], td["command"], td["policy_action"],
-                            td["next", "reward"].reshape(-1), target)
+                            td["next", "reward"].reshape(-1), target, policy_weight=weight)
 
     def loss(self, model: nn.Module, td: TensorDict) -> Tensor:
         p = self._parts(model, td)
@@ -291,9 +306,11 @@ class DreamerTask(Task):
         return out
 
 
-def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horizon: int = 1) -> Task:
+def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horizon: int = 1,
+              clone_collectors: tuple[str, ...] | None = None) -> Task:
     """The task for a variant name (dynamics variants and heads); ``rollout_horizon`` > 1 trains a
-    forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`)."""
+    forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`); ``clone_collectors``
+    limits the dreamer's cloned policy to those collectors' rows (:class:`DreamerTask`)."""
     if variant in DYNAMICS_VARIANTS:
         return DynamicsTask(variant, ds, hidden=hidden, rollout_horizon=rollout_horizon)
     if variant == "estimator":
@@ -301,7 +318,7 @@ def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horiz
     if variant == "actuator":
         return ActuatorTask(ds, hidden=hidden)
     if variant == "dreamer":
-        return DreamerTask(ds, hidden=hidden)
+        return DreamerTask(ds, hidden=hidden, clone_collectors=clone_collectors)
     raise ValueError(f"unknown variant {variant!r}; choose one of {LEARN_VARIANTS}")
 
 

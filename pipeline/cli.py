@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("apps.bench:main", "run a benchmark (sim, pipeline, load, ppo, dynamics, planner); JSON lines"),
     "router": ("pipeline.bus_cli:router_main", "run a Zenoh router for multi-host runs"),
     "collect": ("collectors.main:main", "run a collector: Go1 rollouts published over Zenoh"),
+    "collect-planner": ("apps.collect_planner:main", "a collector driven by the MPPI planner's closed loop"),
     "record": ("pipeline.record.recorder:main", "record transition batches from Zenoh into MCAP segments"),
     "launch": ("apps.launch:main", "start a recorder and K collectors on loopback"),
     "info": ("pipeline.archive.info:main", "summarise a run directory or MCAP file"),

@@ -112,7 +112,7 @@ class StepInfo:
 
 
 class Controller:
-    """Closed-loop controller of env 0 of ``env``.
+    """Closed-loop controller of env ``index`` (default 0) of ``env``.
 
     Args:
         variant: dynamics variant, ``"expert"`` (the PPO policy alone), ``"policy"`` (the cloned
@@ -122,11 +122,15 @@ class Controller:
         env: the environment (its ``obs`` config must be :func:`obs_config_for`).
         privileged: plan from the true state instead of the estimator's.
         bootstrap, bootstrap_steps: the learned world's terminal value (:class:`LearnedWorld`).
+        index: which robot of ``env`` this controller drives (one controller per robot).
     """
 
     def __init__(self, variant: str, comps: Components, mppi: MPPIConfig, env: Go1BatchEnv,
-                 privileged: bool = False, bootstrap: Bootstrap = "value", bootstrap_steps: int = 0) -> None:
-        self.variant, self.comps, self.env = variant, comps, env
+                 privileged: bool = False, bootstrap: Bootstrap = "value", bootstrap_steps: int = 0,
+                 index: int = 0) -> None:
+        if not 0 <= index < env.num_envs:
+            raise ValueError(f"index {index} is not a robot of an env with {env.num_envs}")
+        self.variant, self.comps, self.env, self.index = variant, comps, env, index
         self.layout = ObsLayout(env.cfg.obs, env.ctrl_dt)
         self.policy, self.policy_name = warm_policy(comps)
         self.privileged = privileged or comps.estimator is None or variant in ("oracle", "policy")
@@ -149,7 +153,7 @@ class Controller:
             )
         elif variant == "oracle":
             self.world = MujocoWorld(
-                env.models[0], env.substeps, policy=self.policy, layout=self.layout,
+                env.models[index], env.substeps, policy=self.policy, layout=self.layout,
                 reward=TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
                 max_tilt=env.cfg.max_tilt, min_height=env.cfg.min_height,
             )
@@ -185,10 +189,10 @@ class Controller:
     @torch.no_grad()
     def act(self, trace: bool = False) -> StepInfo:
         """Plan for the env's current state; call :meth:`observe` after stepping the env."""
-        env = self.env
+        env, i = self.env, self.index
         t0 = time.perf_counter()
-        obs = env.obs[0]
-        q_true, qd_true, origin = true_canonical(env.qpos[0], env.qvel[0])
+        obs = env.obs[i]
+        q_true, qd_true, origin = true_canonical(env.qpos[i], env.qvel[i])
         if self.variant in ("expert", "policy"):
             t1, c1 = time.perf_counter(), time.process_time()
             action = self.policy(torch.as_tensor(obs, dtype=torch.float32)[None])[0].double().numpy()
@@ -196,12 +200,12 @@ class Controller:
             return StepInfo(action, None, t2 - t1, t2 - t0, c2 - c1, origin)
         assert self.planner is not None
         if self.variant == "oracle":
-            root: Any = OracleRoot.capture(env.models[0], env.datas[0], env.command[0], env.action[0],
-                                           float(env.phase[0]))
+            root: Any = OracleRoot.capture(env.models[i], env.datas[i], env.command[i], env.action[i],
+                                           float(env.phase[i]))
         else:
             q, qd = (q_true, qd_true) if self.estimator is None else self.estimator(obs)
-            root = Root.from_numpy(q, qd, env.command[0], env.action[0], self.err_hist, self.vel_hist,
-                                   float(env.phase[0]))
+            root = Root.from_numpy(q, qd, env.command[i], env.action[i], self.err_hist, self.vel_hist,
+                                   float(env.phase[i]))
         t1, c1 = time.perf_counter(), time.process_time()
         plan = self.planner.plan(root, trace=trace)
         t2, c2 = time.perf_counter(), time.process_time()

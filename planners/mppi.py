@@ -110,6 +110,9 @@ class MPPIConfig:
         return dataclasses.replace(PRESETS[name], **overrides)
 
 
+PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
+"""The names of :data:`PRESETS` (for CLI options)."""
+
 PRESETS: dict[str, MPPIConfig] = {
     # PIP-Loco / VIP-Loco sizes (H 8, 500 samples, 6 iterations, 100 elites, 20 policy rollouts,
     # γ 0.99); departures, each measured on `realtime` (README "Planner"): centred on π's rollout with

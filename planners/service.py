@@ -45,12 +45,11 @@ from pipeline.sim.env import Go1BatchEnv
 from pipeline.sim.frames import to_heading_frame
 from planners.controller import Controller, StepInfo, obs_config_for, warm_policy
 from planners.loading import Components, LocalSource, Source, ZenohSource, load_components
-from planners.mppi import MPPIConfig
+from planners.mppi import MPPIConfig, PresetName
 from planners.rerun_trace import PlanTrace
 from planners.world import Bootstrap
 
 Variant = PlanVariant
-PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
 
 DEFAULT_SCHEDULE: tuple[tuple[float, float, float], ...] = ((0.5, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.3, 0.0))
 

@@ -171,3 +171,68 @@ def test_torchrun_ddp_two_ranks(archive: Path, tmp_path: Path) -> None:
     assert versions(tmp_path / "ck", "bnn") == [0], "only rank 0 writes"
     m = load_checkpoint(tmp_path / "ck" / "bnn").manifest
     assert m.config["world_size"] == 2 and m.samples == 20 * 64 * 2
+
+
+def test_extra_archives_join_the_data_set_without_moving_the_first_ones_split(archive: Path, tmp_path: Path) -> None:
+    from learners.learn import load_dataset
+
+    archive = tmp_path / "first"  # enough episodes that the hash alone fills every split (no tiny-set rule)
+    save_columns(archive / "run-0000.npz", columns_from_env(num_envs=8, steps=100, episode_s=0.2, seed=1))
+    extra = tmp_path / "planA"
+    save_columns(extra / "run-0000.npz", columns_from_env(num_envs=2, steps=60, episode_s=0.6, seed=5))
+    alone = load_dataset(LearnConfig(archive=archive))
+    both = load_dataset(LearnConfig(archive=archive, extra_archives=(extra,)))
+    n_extra = len(load_columns(extra)[0]["step"])
+    assert len(both) == len(alone) + n_extra
+    (name,) = alone.collectors
+    assert sorted(both.collectors) == sorted([name, f"planA.{name}"])  # the extra archive's is its own collector
+    assert set(alone.episode_keys) < set(both.episode_keys)
+    first = both.collectors.index(name)
+    for split in ("train", "val", "test"):  # the first archive's episodes keep their split
+        def keys(ds: object, rows: torch.Tensor) -> set[str]:
+            return {str(k) for k in ds.episode_keys[ds.td["episode"][rows].unique().numpy()]}  # type: ignore[attr-defined]
+
+        rows = both.index[split][both.td["collector"][both.index[split]] == first]
+        assert keys(both, rows) == keys(alone, alone.index[split])
+    assert both.data_hash != alone.data_hash
+
+
+def test_no_clone_extra_keeps_the_planners_actions_out_of_the_cloned_policy(archive: Path, tmp_path: Path) -> None:
+    from learners.learn import clone_collectors, load_dataset
+    from learners.train import make_task
+
+    extra = tmp_path / "planA"
+    cols = columns_from_env(num_envs=2, steps=60, episode_s=0.6, seed=5)
+    save_columns(extra / "run-0000.npz", cols)
+    cfg = LearnConfig(archive=archive, extra_archives=(extra,), clone_extra=False)
+    ds = load_dataset(cfg)
+    (name,) = clone_collectors(cfg, ds) or ()
+    assert not name.startswith("planA.")
+    task = make_task("dreamer", ds, hidden=16, clone_collectors=clone_collectors(cfg, ds))
+    first = ds.td["collector"] == ds.collectors.index(name)
+    weight = task.clone_weight
+    assert weight is not None and weight.sum() == first.sum() and 0 < first.sum() < len(ds)
+    def policy_loss(td: object) -> float:
+        with torch.no_grad():
+            return float(task._parts(task.model, td)["policy"])  # type: ignore[arg-type]
+
+    before = policy_loss(ds.td)
+    noisy = ds.td.clone()
+    noisy["policy_action"][~first] += 5.0  # the planner's rows: ignored by π_θ
+    assert policy_loss(noisy) == pytest.approx(before, rel=1e-6)
+    noisy["policy_action"][first] += 5.0
+    assert policy_loss(noisy) > before + 1.0
+    ck = tmp_path / "ck"  # and through the CLI, recorded in the manifest
+    assert main(_args(archive, ck, "--variant", "dreamer", "--extra-archives", str(extra), "--no-clone-extra")) == 0
+    m = load_checkpoint(ck / "dreamer").manifest
+    assert m.config["extra_archives"] == [str(extra)] and m.config["clone_extra"] is False
+    assert m.config["n_train"] + m.config["n_val"] + m.config["n_test"] == len(ds)
+
+
+@pytest.mark.parametrize(("extra", "message"),
+                         [("missing", "no run folder or archive"), ("same", "is the first archive")])
+def test_bad_extra_archive_is_one_line(archive: Path, tmp_path: Path, capsys, extra: str, message: str) -> None:
+    path = archive if extra == "same" else tmp_path / "nowhere"
+    assert main(_args(archive, tmp_path / "ck", "--variant", "bnn", "--extra-archives", str(path))) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]

@@ -250,3 +250,11 @@ def test_spline_knots_interpolate() -> None:
     assert float(d2[:, :2].abs().max()) < 1e-5
     with pytest.raises(ValueError, match="knots"):
         MPPIConfig(knots=1)
+
+
+def test_preset_names_are_the_presets() -> None:
+    from typing import get_args
+
+    from planners.mppi import PRESETS, PresetName
+
+    assert set(get_args(PresetName)) == set(PRESETS)
