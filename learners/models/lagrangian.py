@@ -124,6 +124,9 @@ class LNNConfig:
             0 (default) = off (the forces are then latent).
         gravity_prior: add ``m g z`` (total mass from the MJCF, ``z = q[2]``) to the learned potential
             (only with a ``"go1"`` mass prior).
+        substeps: semi-implicit Euler sub-steps per control period in :meth:`LagrangianDynamics.step`
+            (``dt / substeps`` each, ``u`` held): 1 (default) = one 20 ms step; more re-evaluates
+            ``M, c, g, F`` along the step, at that many times the cost.
     """
 
     n_q: int = 18
@@ -149,6 +152,7 @@ class LNNConfig:
     id_mode: Literal["joint", "legacy"] = "joint"
     id_weight: float = 0.1
     contact_force_weight: float = 0.0
+    substeps: int = 1
 
     def resolved_mass_prior(self) -> str:
         """``"go1"`` or ``"none"`` (``"auto"`` resolved by shape, see :attr:`mass_prior`)."""
@@ -181,6 +185,8 @@ class LNNConfig:
             raise ValueError(f"force_inputs must be a non-empty subset of {FORCE_INPUTS}, got {self.force_inputs}")
         if self.dt <= 0:
             raise ValueError("dt must be > 0")
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
         if self.mass_prior not in ("auto", "none", "go1"):
             raise ValueError(f"mass_prior must be 'auto', 'none' or 'go1', got {self.mass_prior!r}")
         if self.mass_prior == "go1" and self.n_q not in (6, 18):
@@ -875,13 +881,18 @@ class LagrangianDynamics(DynamicsModel):
         return self.forward_dynamics(q, qd, u)
 
     def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
-        """Semi-implicit Euler: ``qd' = qd + qdd*dt``, ``q' = q + qd'*dt``. Shapes (batch, n_q)."""
-        if self._inference_path(q):  # straight from the work buffer (forward_dynamics copies)
-            qdd = self._forward_dynamics_t(q, qd, u, self.cfg.solve)
-        else:
-            qdd = self.forward_dynamics(q, qd, u)
-        qd_next = qd + qdd * self.dt
-        return q + qd_next * self.dt, qd_next
+        """Semi-implicit Euler: ``qd' = qd + qdd*h``, ``q' = q + qd'*h`` with ``h = dt / cfg.substeps``,
+        repeated ``cfg.substeps`` times with ``u`` held. Shapes (batch, n_q)."""
+        n = self.cfg.substeps
+        h = self.dt / n
+        for _ in range(n):
+            if self._inference_path(q):  # straight from the work buffer (forward_dynamics copies)
+                qdd = self._forward_dynamics_t(q, qd, u, self.cfg.solve)
+            else:
+                qdd = self.forward_dynamics(q, qd, u)
+            qd = qd + qdd * h
+            q = q + qd * h
+        return q, qd
 
     # ------------------------------------------------------------------ losses
     def fd_loss(self, batch: DynamicsBatch) -> Tensor:

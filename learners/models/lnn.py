@@ -83,6 +83,11 @@ class LNNID(LagrangianDynamics):
 
     variant = "lnn_id"
 
+    def __init__(self, cfg: LNNConfig) -> None:
+        if cfg.substeps != 1 and cfg.id_mode == "joint":
+            raise ValueError("lnn_id's joint loss shares one 20 ms step between its terms: substeps must be 1")
+        super().__init__(cfg)
+
     def loss(self, batch: DynamicsBatch) -> Tensor:
         """Scalar training loss of ``cfg.id_mode`` (dimensionless)."""
         if self.cfg.id_mode == "legacy":

@@ -330,3 +330,44 @@ def test_lnn_diag_trains_like_lnn_fd():
         curves[v] = torch.tensor([r["val_state_err"] for r in tr.history], dtype=F64)
     assert curves["lnn_fd"][-1] < 0.5 * curves["lnn_fd"][0]  # it trained
     torch.testing.assert_close(curves["lnn_diag"], curves["lnn_fd"], rtol=1e-3, atol=0)
+
+
+@pytest.mark.parametrize("variant", ["lnn_fd", "lnn_contact"])
+def test_substeps_compose_the_step_and_converge(variant):
+    """``substeps=n`` is n semi-implicit Euler steps of dt/n with u held (composed by hand from the
+    one-step model with dt/n, grad and no-grad paths alike); the 20 ms step error against a fine
+    reference shrinks as n grows; lnn_id's shared-pass loss refuses sub-steps."""
+    import dataclasses
+
+    base = _scaled_model(variant, randomise=0.05)
+    with torch.no_grad():
+        for p in base.force.layers[-1].parameters():
+            p.normal_(0.0, 0.3)
+    q, qd, u = _go1_states(64, seed=3)
+    qd = 0.3 * qd
+
+    def with_cfg(**kw):
+        m = make_model(variant, dataclasses.replace(base.cfg, **kw)).to(F64)
+        m.load_state_dict(base.state_dict())
+        return m
+
+    m4, fine = with_cfg(substeps=4), with_cfg(substeps=64)
+    quarter = with_cfg(dt=base.cfg.dt / 4)
+    qq, vv = q, qd
+    for _ in range(4):
+        qq, vv = quarter.step(qq, vv, u)
+    q4, v4 = m4.step(q, qd, u)
+    torch.testing.assert_close(q4, qq, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(v4, vv, rtol=1e-10, atol=1e-12)
+    with torch.no_grad():  # the inference path composes the same way
+        q4n, v4n = m4.step(q, qd, u)
+    torch.testing.assert_close(q4n, q4.detach(), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(v4n, v4.detach(), rtol=1e-9, atol=1e-9)
+    with torch.no_grad():
+        qf, vf = fine.step(q, qd, u)
+        err = [float((base.step(q, qd, u)[1] - vf).norm()), float((v4n - vf).norm())]
+    assert err[1] < 0.5 * err[0]
+    with pytest.raises(ValueError, match="substeps"):
+        make_model("lnn_id", dataclasses.replace(base.cfg, substeps=2))
+    with pytest.raises(ValueError, match="substeps"):
+        LNNConfig(substeps=0)
