@@ -100,7 +100,8 @@ class PushEvalConfig:
     out: Path | None = None
     """Directory for ``push.json`` / ``command.json`` (default ``<run>/eval`` with a run folder; none: stdout only)."""
     append: bool = True
-    """Keep rows of other controllers already in the output file (same task)."""
+    """Keep the rows already in the output file (same task) except those this run re-measures (same
+    controller and kick)."""
     threads: int = 1
     """torch threads."""
 
@@ -245,7 +246,8 @@ def run(cfg: PushEvalConfig) -> list[dict[str, Any]]:
         label = name + (cfg.label if name in DYNAMICS else "")
         t0 = time.perf_counter()
         new = evaluate(cfg, name)
-        rows = [r for r in rows if r["controller"] != label] + new
+        redone = {(r["controller"], r["kick"]) for r in new}
+        rows = [r for r in rows if (r["controller"], r["kick"]) not in redone] + new
         if path is not None:
             write_rows(path, rows)
         print(f"{label}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)

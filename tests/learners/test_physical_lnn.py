@@ -364,7 +364,7 @@ def test_substeps_compose_the_step_and_converge(variant):
     torch.testing.assert_close(q4n, q4.detach(), rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(v4n, v4.detach(), rtol=1e-9, atol=1e-9)
     with torch.no_grad():
-        qf, vf = fine.step(q, qd, u)
+        _, vf = fine.step(q, qd, u)
         err = [float((base.step(q, qd, u)[1] - vf).norm()), float((v4n - vf).norm())]
     assert err[1] < 0.5 * err[0]
     with pytest.raises(ValueError, match="substeps"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,10 @@ def test_tiny_push_run_counts_survivors(tmp_path: Path, capsys: pytest.CaptureFi
     assert saved == rows
     for key in ("controller", "kick", "survival", "n", "rmse_after", "median_hz"):
         assert key in saved[0]
+    # re-measuring one kick replaces that row only; the other kick's row stays
+    again = run(replace(cfg, kicks=(4.0,), trials=2, seeds=1))
+    assert sorted((r["kick"], r["n"]) for r in again) == [(0.0, 4), (4.0, 2)]
+    assert json.loads((tmp_path / "push.json").read_text()) == again
     # bad input is one line, exit 2
     capsys.readouterr()
     assert loco(["eval-push", "--trials", "0", "--checkpoints", str(root)]) == 2
