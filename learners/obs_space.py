@@ -86,8 +86,9 @@ def candidate_layouts(n_obs: int) -> list[ObsLayout]:
     return out
 
 
-def _rotation(rpy: Tensor) -> Tensor:
-    """Body -> world rotation (ZYX rpy), Shape (..., 3) -> (..., 3, 3) (as ``pipeline.sim.state``)."""
+def rpy_to_matrix(rpy: Tensor) -> Tensor:
+    """Body -> world rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (as ``pipeline.sim.state``), in torch.
+    Shape (..., 3) -> (..., 3, 3)."""
     r, p, y = rpy.unbind(-1)
     cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
     row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
@@ -96,22 +97,39 @@ def _rotation(rpy: Tensor) -> Tensor:
     return torch.stack([row0, row1, row2], -2)
 
 
+def body_velocities(q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Body-frame linear velocity, angular velocity and projected gravity from (q, qd).
+
+    Args:
+        q: Shape (..., >=6): base position and rpy first.
+        qd: Shape (..., >=6): world linear velocity and rpy rates first.
+
+    Returns:
+        ``(v_body (..., 3), omega_body (..., 3), gravity_body (..., 3))``: ``R^T v``,
+        ``E(rpy) rpy_dot`` and ``R^T (0, 0, -1)``.
+    """
+    rpy, rpy_dot = q[..., 3:6], qd[..., 3:6]
+    v_body = torch.einsum("...ji,...j->...i", rpy_to_matrix(rpy), qd[..., :3])
+    r, p = rpy[..., 0], rpy[..., 1]
+    cr, sr, cp, sp = r.cos(), r.sin(), p.cos(), p.sin()
+    dr, dp, dy = rpy_dot.unbind(-1)
+    omega = torch.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], -1)
+    gravity = torch.stack([sp, -cp * sr, -cp * cr], -1)
+    return v_body, omega, gravity
+
+
 def obs_from_state(q: Tensor, qd: Tensor, layout: ObsLayout) -> Tensor:
     """The dynamic observation columns of states ``(q, qd)`` (canonical coordinates: base position,
     rpy (ZYX), 12 joints and their time derivatives). Shapes (..., 18) -> (..., len(layout.dynamic)),
     in the order of ``layout.dynamic``."""
-    rpy, rpy_dot = q[..., 3:6], qd[..., 3:6]
-    r, p = rpy[..., 0], rpy[..., 1]
-    cr, sr, cp, sp = r.cos(), r.sin(), p.cos(), p.sin()
     nominal = torch.as_tensor(go1.NOMINAL_JOINTS, dtype=q.dtype, device=q.device)
-    gravity = torch.stack([sp, -cp * sr, -cp * cr], -1)  # R^T (0, 0, -1)
+    v_body, omega, gravity = body_velocities(q, qd)
     parts = [q[..., 6:] - nominal, qd[..., 6:], gravity]
     for e in layout.extras:
-        if e == "base_ang_vel":  # omega_body = E(rpy) rpy_dot
-            dr, dp, dy = rpy_dot.unbind(-1)
-            parts.append(torch.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], -1))
-        elif e == "base_lin_vel":  # R^T v
-            parts.append((_rotation(rpy).transpose(-1, -2) @ qd[..., :3].unsqueeze(-1)).squeeze(-1))
+        if e == "base_ang_vel":
+            parts.append(omega)
+        elif e == "base_lin_vel":
+            parts.append(v_body)
     return torch.cat(parts, -1)
 
 
@@ -133,4 +151,5 @@ def infer_layout(obs: Tensor, state: Tensor, tol: float = 1e-3) -> ObsLayout:
                     f"(max errors {errs}); bnn_obs needs the project's observation")
 
 
-__all__ = ["BASE_DIM", "COMMAND_SLICE", "ObsLayout", "candidate_layouts", "infer_layout", "obs_from_state"]
+__all__ = ["BASE_DIM", "COMMAND_SLICE", "ObsLayout", "body_velocities", "candidate_layouts", "infer_layout",
+           "obs_from_state", "rpy_to_matrix"]

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from learners.obs_space import body_velocities, rpy_to_matrix
 from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig, RewardScales
 
@@ -112,38 +113,7 @@ class Estimator(Protocol):
         ...
 
 
-# ---------------------------------------------------------------------------------- rotations
-
-
-def rpy_to_matrix(rpy: Tensor) -> Tensor:
-    """Body -> world rotation, ``R = Rz(yaw) Ry(pitch) Rx(roll)``. (..., 3) -> (..., 3, 3)."""
-    r, p, y = rpy.unbind(-1)
-    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
-    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
-    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
-    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
-    return torch.stack([row0, row1, row2], -2)
-
-
-def body_velocities(q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Body-frame linear velocity, angular velocity and projected gravity from (q, qd).
-
-    Args:
-        q: Shape (S, >=6): base position and rpy first.
-        qd: Shape (S, >=6): world linear velocity and rpy rates first.
-
-    Returns:
-        ``(v_body (S, 3), omega_body (S, 3), gravity_body (S, 3))``.
-    """
-    rpy, rpy_dot = q[:, 3:6], qd[:, 3:6]
-    rot = rpy_to_matrix(rpy)  # (S, 3, 3)
-    v_body = torch.einsum("sji,sj->si", rot, qd[:, :3])
-    r, p = rpy[:, 0], rpy[:, 1]
-    cr, sr, cp, sp = r.cos(), r.sin(), p.cos(), p.sin()
-    dr, dp, dy = rpy_dot.unbind(-1)
-    omega = torch.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], -1)
-    gravity = torch.stack([sp, -cp * sr, -cp * cr], -1)
-    return v_body, omega, gravity
+# ------------------------------------------------------------------ frames (rotations in learners.obs_space)
 
 
 def base_from_com(x_pose: Tensor, x_twist: Tensor) -> tuple[Tensor, Tensor]:
