@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from learners.registry import PlanVariant
+from learners.registry import EXPERT, PLAN_VARIANTS, PlanVariant
 from pipeline.errors import UserError
 from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig
@@ -33,8 +33,9 @@ from planners.loading import DYNAMICS, Components, LocalSource, load_components
 from planners.mppi import PRESETS, MPPIConfig, PresetName
 from planners.world import Bootstrap
 
-PLANNER_VARIANTS: tuple[str, ...] = (*DYNAMICS, "oracle", "policy")
-"""What ``--variant`` may name: MPPI over a learned dynamics model or MuJoCo, or π_θ alone."""
+PLANNER_VARIANTS: tuple[str, ...] = tuple(v for v in PLAN_VARIANTS if v != EXPERT)
+"""What ``--variant`` may name: ``loco plan``'s controllers but the expert (``loco collect --policy expert``
+records that one): MPPI over a learned dynamics model or MuJoCo, or π_θ alone."""
 
 
 @dataclass(frozen=True)
