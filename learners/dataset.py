@@ -56,7 +56,7 @@ from torchrl.data import (
 from learners.models.base import DynamicsBatch, compute_stats
 from pipeline.archive.select import CollectorSelection
 from pipeline.errors import UserError
-from pipeline.sim.frames import canonicalize, com_canonical
+from pipeline.sim.frames import canonicalize, com_canonical, rot_xy
 
 N_Q = 18
 N_U = 12
@@ -292,12 +292,7 @@ def _heading_foot_forces(force: np.ndarray, yaw: np.ndarray, new: np.ndarray) ->
     previous row's (the force at the step start) unless the row starts a trajectory (``new`` (N,) bool)."""
     f = force.reshape(-1, 4, 3)
     prev = np.where(new, np.arange(len(f)), np.arange(len(f)) - 1)
-    mean = 0.5 * (f + f[prev])
-    c, s = np.cos(-yaw)[:, None], np.sin(-yaw)[:, None]
-    out = mean.copy()
-    out[..., 0] = c * mean[..., 0] - s * mean[..., 1]
-    out[..., 1] = s * mean[..., 0] + c * mean[..., 1]
-    return out.reshape(-1, 12)
+    return rot_xy(0.5 * (f + f[prev]), -yaw[:, None]).reshape(-1, 12)
 
 
 def columns_hash(cols: Mapping[str, np.ndarray]) -> str:

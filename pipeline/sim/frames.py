@@ -42,7 +42,7 @@ def heading_origin(q: np.ndarray) -> np.ndarray:
     return np.stack([q[..., 0], q[..., 1], q[..., 5]], axis=-1)
 
 
-def _rot_xy(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
+def rot_xy(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotate the (x, y) components of v (..., >=2) by ``angle`` (...); z and beyond unchanged."""
     c, s = np.cos(angle), np.sin(angle)
     out = np.array(v, dtype=np.float64, copy=True)
@@ -70,10 +70,10 @@ def to_heading_frame(
     yaw0 = origin[..., 2]
     qc = np.array(q, dtype=np.float64, copy=True)
     rel = qc[..., 0:2] - origin[..., 0:2]
-    qc[..., 0:2] = _rot_xy(rel, -yaw0)
+    qc[..., 0:2] = rot_xy(rel, -yaw0)
     qc[..., 5] = wrap_angle(qc[..., 5] - yaw0)
-    qdc = None if qd is None else _rot_xy(np.asarray(qd, dtype=np.float64), -yaw0)
-    qddc = None if qdd is None else _rot_xy(np.asarray(qdd, dtype=np.float64), -yaw0)
+    qdc = None if qd is None else rot_xy(np.asarray(qd, dtype=np.float64), -yaw0)
+    qddc = None if qdd is None else rot_xy(np.asarray(qdd, dtype=np.float64), -yaw0)
     return qc, qdc, qddc
 
 
@@ -87,10 +87,10 @@ def from_heading_frame(
     origin = np.asarray(origin, dtype=np.float64)
     yaw0 = origin[..., 2]
     q = np.array(q_c, dtype=np.float64, copy=True)
-    q[..., 0:2] = _rot_xy(q[..., 0:2], yaw0) + origin[..., 0:2]
+    q[..., 0:2] = rot_xy(q[..., 0:2], yaw0) + origin[..., 0:2]
     q[..., 5] = wrap_angle(q[..., 5] + yaw0)
-    qd = None if qd_c is None else _rot_xy(np.asarray(qd_c, dtype=np.float64), yaw0)
-    qdd = None if qdd_c is None else _rot_xy(np.asarray(qdd_c, dtype=np.float64), yaw0)
+    qd = None if qd_c is None else rot_xy(np.asarray(qd_c, dtype=np.float64), yaw0)
+    qdd = None if qdd_c is None else rot_xy(np.asarray(qdd_c, dtype=np.float64), yaw0)
     return q, qd, qdd
 
 
@@ -241,6 +241,7 @@ __all__ = [
     "from_heading_frame",
     "heading_origin",
     "recanonicalize",
+    "rot_xy",
     "start_frame_torch",
     "to_heading_frame",
     "window_to_start_frame",
