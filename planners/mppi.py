@@ -38,7 +38,7 @@ Preset = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """MPPI hyper-parameters (defaults: PIP-Loco / VIP-Loco sizes, see REFERENCES.md and README "Planner")."""
+    """MPPI hyper-parameters (defaults: PIP-Loco / VIP-Loco sizes, see REFERENCES.md and docs/planner.md)."""
 
     horizon: int = 8
     """Planning horizon H (control steps)."""
@@ -115,7 +115,7 @@ PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
 
 PRESETS: dict[str, MPPIConfig] = {
     # PIP-Loco / VIP-Loco sizes (H 8, 500 samples, 6 iterations, 100 elites, 20 policy rollouts,
-    # γ 0.99); departures, each measured on `realtime` (README "Planner"): centred on π's rollout with
+    # γ 0.99); departures, each measured on `realtime` (docs/planner.md): centred on π's rollout with
     # π's spread instead of the shifted plan with std 1; scale-free τ 0.5 instead of exp(0.1 (R − max R))
     # (effective sample size 2.2 of 12 instead of 12.0); the last elite mean is applied, never blended
     # with the previous plan (the best candidate tracked 2x worse nominally: 0.21 vs 0.12 m/s over lnn_fd).

@@ -19,7 +19,7 @@ Message time: a batch's rows of one robot end at the batch's creation time and s
 control period (0.02 s), so each robot's messages are evenly spaced in time.
 
 Written as an export rather than by the recorder: recording keeps its Arrow-only write path (its
-throughput is unchanged); this export costs one pass over the run (measured in the README).
+throughput is unchanged); this export costs one pass over the run (measured in docs/interop.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The README's "Running it" sequence, line by line, at tiny scale, from a scratch directory.
+"""The README's "Five minutes with loco" sequence, line by line, at tiny scale, from a scratch directory.
 
 The commands are read from README.md itself (so the test and the README cannot drift apart); each
 gets a few tiny-scale flags appended (later flags win), ``<id>`` becomes the run id, the fixed port a
@@ -37,9 +37,9 @@ TINY: dict[str, list[str]] = {
 
 
 def readme_sequence() -> list[str]:
-    """The ``loco ...`` lines of the first bash block under "## Running it"."""
+    """The ``loco ...`` lines of the first bash block under "## Five minutes with loco"."""
     text = (REPO / "README.md").read_text()
-    section = text.split("## Running it", 1)[1]
+    section = text.split("## Five minutes with loco", 1)[1]
     block = section.split("```bash", 1)[1].split("```", 1)[0]
     return [line.split("  #")[0].strip() for line in block.strip().splitlines() if line.strip()]
 
