@@ -229,10 +229,16 @@ def test_variants_with_same_weights_give_same_qdd_float32_go1_size():
     with torch.no_grad():
         ref = fd.forward_dynamics(q, qd, u)
         ref64 = fd.to(F64).forward_dynamics(q.double(), qd.double(), u.double()).float()
-        assert torch.allclose(inv.forward_dynamics(q, qd, u), ref, rtol=0, atol=0)  # same code path
         scale = float(ref64.abs().max())
         assert float((ref - ref64).abs().max()) < 1e-4 * scale
-        assert float((diag.forward_dynamics(q, qd, u) - ref64).abs().max()) < 1e-4 * scale
+        for other in (diag, inv):  # each against the float64 reference, not against lnn_fd's own output
+            assert float((other.forward_dynamics(q, qd, u) - ref64).abs().max()) < 1e-4 * scale
+        # and the reference solves its equation of motion: M qdd = B u + F - c - g (float64)
+        fd64 = fd.to(F64)
+        q64, qd64, u64 = q.double(), qd.double(), u.double()
+        tau = fd64.actuation(u64) + fd64.external_force(q64, qd64, u64) - fd64.bias_force(q64, qd64)
+        lhs = torch.einsum("bij,bj->bi", fd64.mass_matrix(q64), ref64.double())
+        assert float((lhs - tau).abs().max()) < 1e-4 * float(tau.abs().max())
 
 
 def test_eps_zero_skips_factorisation_but_matches_cholesky():
@@ -250,13 +256,20 @@ def test_eps_zero_skips_factorisation_but_matches_cholesky():
 
 # ----------------------------------------------------------------------------- autograd
 def test_grad_mode_and_inference_mode_agree():
+    """``step`` and ``forward_dynamics`` under ``no_grad`` (the inference path: the batch is at least
+    ``INFERENCE_PATH_MIN_BATCH``) equal the differentiable autograd path, entry by entry."""
     model = _model(force_scale=0.3, q_feature_index=(0, 2, 3))
-    q, qd, u = _states(model)
+    q, qd, u = _states(model, batch=lagrangian.INFERENCE_PATH_MIN_BATCH)
     with torch.no_grad():
+        assert model._inference_path(q)  # else this compares the autograd path with itself
         a = model.step(q, qd, u)
+        qdd_inf = model.forward_dynamics(q, qd, u)
+    assert not model._inference_path(q)
     b = model.step(q, qd, u)
-    assert torch.equal(a[0], b[0].detach()) or torch.allclose(a[0], b[0].detach(), atol=1e-14)
-    assert torch.allclose(a[1], b[1].detach(), atol=1e-14)
+    qdd_ref = model.forward_dynamics(q, qd, u).detach()
+    torch.testing.assert_close(qdd_inf, qdd_ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(a[0], b[0].detach(), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(a[1], b[1].detach(), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("route", ["cholesky", "eig"])

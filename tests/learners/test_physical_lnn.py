@@ -12,7 +12,7 @@ from learners.models.bnn import BNN, BNNConfig
 from learners.models.go1_physics import _model as go1_model
 from learners.models.go1_physics import mass_matrix_at, nominal_mass_matrix, nominal_q, total_mass
 from learners.models.kinematics import FootKinematics
-from learners.models.lagrangian import LEGACY_LNN
+from learners.models.lagrangian import INFERENCE_PATH_MIN_BATCH, LEGACY_LNN
 from pipeline.sim.state import q_to_qpos, velocity_map
 
 F64 = torch.float64
@@ -343,7 +343,7 @@ def test_substeps_compose_the_step_and_converge(variant):
     with torch.no_grad():
         for p in base.force.layers[-1].parameters():
             p.normal_(0.0, 0.3)
-    q, qd, u = _go1_states(64, seed=3)
+    q, qd, u = _go1_states(INFERENCE_PATH_MIN_BATCH, seed=3)  # no_grad below takes the inference path
     qd = 0.3 * qd
 
     def with_cfg(**kw):
@@ -360,6 +360,7 @@ def test_substeps_compose_the_step_and_converge(variant):
     torch.testing.assert_close(q4, qq, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(v4, vv, rtol=1e-10, atol=1e-12)
     with torch.no_grad():  # the inference path composes the same way
+        assert m4._inference_path(q)
         q4n, v4n = m4.step(q, qd, u)
     torch.testing.assert_close(q4n, q4.detach(), rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(v4n, v4.detach(), rtol=1e-9, atol=1e-9)

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
-from pipeline.archive import info, recover
+from pipeline.archive import info, layout, recover
 from pipeline.archive.errors import ArchiveError
 from pipeline.archive.mcapio import SegmentReader
 from pipeline.archive.reader import open_run
@@ -33,16 +33,18 @@ def segment(tmp_path_factory: pytest.TempPathFactory) -> dict:
     written, _ = write_synthetic_run(root / "run-1", batches=8, config=config, quarantine=1)
     path = written.segments[0].path
     data = path.read_bytes()
-    chunks = []  # (end offset, messages)
+    chunks = []  # (end offset, messages, transition-batch messages)
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
+        tx_channels = {i for i, c in summary.channels.items() if c.message_encoding == layout.TX_ENCODING}
         for index in summary.chunk_indexes:
             f.seek(index.chunk_start_offset + 9)
             chunk = Chunk.read(ReadDataStream(f))
-            n = sum(isinstance(r, Message) for r in breakup_chunk(chunk))
-            chunks.append((index.chunk_start_offset + index.chunk_length, n))
+            msgs = [r for r in breakup_chunk(chunk) if isinstance(r, Message)]
+            n_tx = sum(m.channel_id in tx_channels for m in msgs)
+            chunks.append((index.chunk_start_offset + index.chunk_length, len(msgs), n_tx))
     boundaries, pos = [], 8  # top-level record boundaries, by walking the 9-byte record headers
     data_end = None
     while pos < len(data) - 8:
@@ -52,9 +54,10 @@ def segment(tmp_path_factory: pytest.TempPathFactory) -> dict:
             data_end = pos
         pos += 9 + length
     assert len(chunks) >= 8 and data_end is not None
+    assert sum(n for _, _, n in chunks) == 16  # 8 seqs x 2 collectors, each batch one message
     tx = [decode(p) for s in range(8) for c in ("c0", "c1") for h, p in written.batches[c] if h.seq == s]
     return {"path": path, "data": data, "chunks": chunks, "boundaries": set(boundaries), "data_end": data_end,
-            "batches": tx, "messages": sum(n for _, n in chunks)}
+            "batches": tx, "messages": sum(n for _, n, _ in chunks)}
 
 
 def _offsets(segment: dict) -> list[int]:
@@ -66,14 +69,20 @@ def _offsets(segment: dict) -> list[int]:
     return sorted(picked)
 
 
+def _batches_before(segment: dict, cut: int) -> int:
+    """Transition batches in chunks entirely before ``cut``: what a lenient reader must return."""
+    return sum(n_tx for end, _, n_tx in segment["chunks"] if end <= cut)
+
+
 def _expected(segment: dict, cut: int) -> tuple[int, bool]:
     """Messages in chunks entirely before ``cut``, and whether data is detectably lost."""
-    messages = sum(n for end, n in segment["chunks"] if end <= cut)
+    messages = sum(n for end, n, _ in segment["chunks"] if end <= cut)
     lost = cut < segment["data_end"] and cut not in segment["boundaries"] and cut >= 8
     return messages, lost or cut < 8
 
 
 def test_truncation_at_many_offsets(segment: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lenient_counts = []
     for i, cut in enumerate(_offsets(segment)):
         path = tmp_path / f"run-1-{cut:04d}.mcap"
         path.write_bytes(segment["data"][:cut])
@@ -100,8 +109,10 @@ def test_truncation_at_many_offsets(segment: dict, tmp_path: Path, capsys: pytes
             assert "\n" not in str(err.value)
         else:
             run.read_columns(["reward"])
-        if i % 3 == 0:  # lenient: the batches before the cut, exactly
+        if i % 3 == 0:  # lenient: the batches before the cut, exactly (how many, then each one)
             batches = list(open_run(path, strict=False).iter_batches())
+            assert len(batches) == _batches_before(segment, cut), cut
+            lenient_counts.append(len(batches))
             for (h, b), (h0, b0) in zip(batches, segment["batches"]):
                 assert h == h0 and b.equals(b0)
 
@@ -116,6 +127,8 @@ def test_truncation_at_many_offsets(segment: dict, tmp_path: Path, capsys: pytes
             assert sum(1 for _ in reader.iter_messages()) == messages
             if cut > segment["chunks"][0][0]:
                 assert [m.name for m in reader.iter_metadata()] == ["loco.run"]
+    # the lenient checks saw empty, partial and whole reads, not only one kind
+    assert 0 in lenient_counts and 16 in lenient_counts and set(lenient_counts) - {0, 16}, lenient_counts
 
 
 def test_recover_complete_file_keeps_everything(segment: dict, tmp_path: Path) -> None:
@@ -132,7 +145,7 @@ def test_recover_complete_file_keeps_everything(segment: dict, tmp_path: Path) -
 
 def test_corrupt_chunk_in_the_middle_is_skipped(segment: dict, tmp_path: Path) -> None:
     data = bytearray(segment["data"])
-    (end2, n2) = segment["chunks"][2]
+    (end2, n2, _) = segment["chunks"][2]
     data[end2 - 100] ^= 0xFF  # inside the third chunk's compressed records
     path = tmp_path / "run-1-0000.mcap"
     path.write_bytes(bytes(data))
@@ -168,7 +181,7 @@ def test_not_mcap_inputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 def test_loco_info_on_truncated_file_prints_one_line_no_traceback(segment: dict, tmp_path: Path) -> None:
     path = tmp_path / "run-1-0000.mcap"
-    (end3, _), (end4, _) = segment["chunks"][3:5]
+    (end3, _, _), (end4, _, _) = segment["chunks"][3:5]
     path.write_bytes(segment["data"][: (end3 + end4) // 2])  # inside the fifth chunk
     out = subprocess.run([sys.executable, "-m", "pipeline.cli", "info", str(path)], capture_output=True, text=True,
                          timeout=60)
