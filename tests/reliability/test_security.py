@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from pipeline.bus import ROUTER_DEFAULTS, BusConfig, build_config, free_port
-from tests.reliability.zenoh_util import REPO, delivered, doc_config, plain_config, try_open
+from tests.reliability.zenoh_util import REPO, delivered, doc_config, plain_config, refused_by, try_open
 
 # ------------------------------------------------------------------------------ loopback defaults
 
@@ -99,8 +99,9 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
-@pytest.fixture
-def mtls_router(certs: Path) -> Iterator[str]:
+def _tls_router(certs: Path, mtls: bool) -> tuple[object, str]:
+    """The documented mTLS router on a free port; ``mtls=False``: the same router without client
+    certificates (the control that admits any client trusting its CA)."""
     import zenoh
 
     endpoint = f"tls/localhost:{free_port()}"
@@ -109,15 +110,38 @@ def mtls_router(certs: Path) -> Iterator[str]:
         "transport__link__tls__root_ca_certificate": str(certs / "ca.pem"),
         "transport__link__tls__listen_private_key": str(certs / "server.key"),
         "transport__link__tls__listen_certificate": str(certs / "server.pem"),
+        "transport__link__tls__enable_mtls": mtls,
     })
-    router = zenoh.open(conf)
+    return zenoh.open(conf), endpoint
+
+
+@pytest.fixture
+def mtls_router(certs: Path) -> Iterator[str]:
+    router, endpoint = _tls_router(certs, mtls=True)
     try:
         yield endpoint
     finally:
         router.close()
 
 
+@pytest.fixture
+def open_routers(certs: Path) -> Iterator[tuple[str, str]]:
+    """Controls: a TLS router that asks for no client certificate, and a plain-tcp router."""
+    import zenoh
+
+    tls, tls_endpoint = _tls_router(certs, mtls=False)
+    tcp_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    tcp = zenoh.open(plain_config("router", listen=[tcp_endpoint]))
+    try:
+        yield tls_endpoint, tcp_endpoint
+    finally:
+        tls.close()
+        tcp.close()
+
+
 def _mtls_client(certs: Path, endpoint: str, cert: str = "client", with_cert: bool = True):
+    """The documented mTLS client config; ``with_cert=False``: a valid TLS client that has no
+    certificate of its own (and so does not ask for mTLS)."""
     overrides = {
         "connect__endpoints": [endpoint],
         "transport__link__tls__root_ca_certificate": str(certs / "ca.pem"),
@@ -130,30 +154,40 @@ def _mtls_client(certs: Path, endpoint: str, cert: str = "client", with_cert: bo
     if not with_cert:
         conf.insert_json5("transport/link/tls/connect_private_key", "null")
         conf.insert_json5("transport/link/tls/connect_certificate", "null")
-    return try_open(conf)
+        conf.insert_json5("transport/link/tls/enable_mtls", "false")
+    return conf
 
 
-@pytest.mark.timeout(60)
-def test_mtls_router_admits_only_clients_with_a_ca_signed_certificate(certs: Path, mtls_router: str) -> None:
-    good_a = _mtls_client(certs, mtls_router)
-    good_b = _mtls_client(certs, mtls_router)
+def _assert_kept_out(stranger, insider_pub, insider_sub, key: str, who: str) -> None:
+    """A stranger the router let link (``stranger`` not None) still neither publishes nor subscribes."""
+    if stranger is None:
+        return  # refused at connect: the strongest outcome
+    try:
+        assert not delivered(stranger, insider_sub, key, timeout=2), f"{who} published"
+        assert not delivered(insider_pub, stranger, key, timeout=2), f"{who} subscribed"
+    finally:
+        stranger.close()
+
+
+@pytest.mark.timeout(90)
+def test_mtls_router_admits_only_clients_with_a_ca_signed_certificate(
+    certs: Path, mtls_router: str, open_routers: tuple[str, str]
+) -> None:
+    """Each stranger's config is first shown to connect to a router that admits it (the control),
+    then kept out by the mTLS router: no certificate, a certificate from an untrusted CA, plain tcp."""
+    open_tls, open_tcp = open_routers
+    good_a = try_open(_mtls_client(certs, mtls_router))
+    good_b = try_open(_mtls_client(certs, mtls_router))
     assert good_a is not None and good_b is not None, "authenticated clients could not connect"
     try:
         assert delivered(good_a, good_b, "loco/sec/tx/c0"), "authenticated data did not flow"
-        # no certificate at all, a certificate from an untrusted CA, plain tcp to the TLS port
-        strangers = [
-            _mtls_client(certs, mtls_router, with_cert=False),
-            _mtls_client(certs, mtls_router, cert="rogue"),
-            try_open(_plain_client(mtls_router.replace("tls/", "tcp/"))),
-        ]
-        for stranger in strangers:
-            if stranger is None:
-                continue  # refused at connect: the strongest outcome
-            try:
-                assert not delivered(stranger, good_b, "loco/sec/tx/c0", timeout=2), "stranger published"
-                assert not delivered(good_a, stranger, "loco/sec/tx/c0", timeout=2), "stranger subscribed"
-            finally:
-                stranger.close()
+        strangers = {
+            "no certificate": (lambda ep: _mtls_client(certs, ep, with_cert=False), mtls_router, open_tls),
+            "untrusted CA": (lambda ep: _mtls_client(certs, ep, cert="rogue"), mtls_router, open_tls),
+            "plain tcp": (_plain_client, mtls_router.replace("tls/", "tcp/"), open_tcp),
+        }
+        for who, (make, guarded, control) in strangers.items():
+            _assert_kept_out(refused_by(make, guarded, control), good_a, good_b, "loco/sec/tx/c0", who)
     finally:
         good_a.close()
         good_b.close()
@@ -173,52 +207,61 @@ def _plain_client(endpoint: str, user: str | None = None, password: str | None =
 
 
 CREDENTIALS = {"c0": "pw-c0", "c1": "pw-c1", "recorder": "pw-rec"}
+STRANGERS = {"c0": "wrong", "nobody": "pw-c0"}
+"""Credentials the router does not accept; the control router's dictionary holds exactly these."""
 
 
-def _usrpwd_router(tmp_path: Path, doc: str) -> tuple[object, str]:
+def _usrpwd_router(tmp_path: Path, doc: str, credentials: dict[str, str] = CREDENTIALS) -> tuple[object, str]:
     import zenoh
 
-    creds = tmp_path / "credentials.txt"
-    creds.write_text("".join(f"{u}:{p}\n" for u, p in CREDENTIALS.items()))
+    creds = tmp_path / f"credentials-{free_port()}.txt"
+    creds.write_text("".join(f"{u}:{p}\n" for u, p in credentials.items()))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     conf = doc_config(doc, **{"listen__endpoints": [endpoint],
                               "transport__auth__usrpwd__dictionary_file": str(creds)})
     return zenoh.open(conf), endpoint
 
 
-def _usrpwd_client(endpoint: str, user: str | None, password: str | None):
+def _usrpwd_conf(endpoint: str, user: str | None, password: str | None):
     if user is None:
-        return try_open(_plain_client(endpoint))
-    conf = doc_config("client-usrpwd.json5", **{
+        return _plain_client(endpoint)
+    return doc_config("client-usrpwd.json5", **{
         "connect__endpoints": [endpoint], "transport__auth__usrpwd__user": user,
         "transport__auth__usrpwd__password": password, "connect__exit_on_failure": True,
         "connect__timeout_ms": 3000})
-    return try_open(conf)
 
 
-@pytest.mark.timeout(60)
+def _usrpwd_client(endpoint: str, user: str | None, password: str | None):
+    return try_open(_usrpwd_conf(endpoint, user, password))
+
+
+@pytest.mark.timeout(90)
 def test_usrpwd_router_keeps_out_clients_without_valid_credentials(tmp_path: Path) -> None:
+    """Strangers (no credentials, a wrong password, an unknown user) are kept out; each one's config
+    first connects to a control router that accepts exactly it (a plain router for no credentials)."""
+    import zenoh
+
     router, endpoint = _usrpwd_router(tmp_path, "router-usrpwd.json5")
+    control_auth, control_auth_ep = _usrpwd_router(tmp_path, "router-usrpwd.json5", STRANGERS)
+    control_plain_ep = f"tcp/127.0.0.1:{free_port()}"
+    control_plain = zenoh.open(plain_config("router", listen=[control_plain_ep]))
     try:
         a = _usrpwd_client(endpoint, "c0", "pw-c0")
         b = _usrpwd_client(endpoint, "recorder", "pw-rec")
         assert a is not None and b is not None
         try:
             assert delivered(a, b, "loco/sec/tx/c0")
-            for user, pw in ((None, None), ("c0", "wrong"), ("nobody", "pw-c0")):
-                stranger = _usrpwd_client(endpoint, user, pw)
-                if stranger is None:
-                    continue
-                try:
-                    assert not delivered(stranger, b, "loco/sec/tx/c0", timeout=2), f"{user} published"
-                    assert not delivered(a, stranger, "loco/sec/tx/c0", timeout=2), f"{user} subscribed"
-                finally:
-                    stranger.close()
+            for user, pw in ((None, None), *STRANGERS.items()):
+                control = control_plain_ep if user is None else control_auth_ep
+                stranger = refused_by(lambda ep, u=user, p=pw: _usrpwd_conf(ep, u, p), endpoint, control)
+                _assert_kept_out(stranger, a, b, "loco/sec/tx/c0", str(user))
         finally:
             a.close()
             b.close()
     finally:
         router.close()
+        control_auth.close()
+        control_plain.close()
 
 
 # ------------------------------------------------------------------------------- access control
