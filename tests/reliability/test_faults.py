@@ -1,5 +1,5 @@
 """Faults during recording, with real processes: the disk fills up (a 2 MiB tmpfs as the run dir),
-SIGTERM / SIGINT (files finished), SIGKILL of the recorder (loss bounded by --flush-s, the rest
+SIGTERM / SIGINT (files finished), SIGKILL of the recorder (every batch it acknowledged kept, the rest
 recovered by ``loco recover``). The restart-after-SIGKILL zero-loss promise is proven by
 tests/pipeline/test_recorder_faults.py::test_recorder_killed_and_restarted_loses_nothing."""
 
@@ -9,7 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -74,8 +73,8 @@ def test_full_disk_exits_nonzero_and_what_was_written_reads_back(procs: Procs, t
     assert all(r.complete and r.error is None for r in reports[:-1]), reports
     seqs = mcap_seqs_lenient(run_dir)
     assert sum(len(v) for v in seqs.values()) > 0
-    for cid, got in seqs.items():  # what is there is a gap-free prefix per collector (written in order)
-        assert sorted(got) == list(range(len(got))), cid
+    for cid, got in seqs.items():  # what is there is a gap-free prefix per collector, in file order
+        assert got == list(range(len(got))), (cid, got)
     print("full disk: batches readable", {k: len(v) for k, v in seqs.items()}, "segments", len(segments))
 
 
@@ -127,23 +126,45 @@ def test_sigint_collector_and_sigterm_recorder_finish_their_files(procs: Procs, 
 
 
 @pytest.mark.timeout(90)
-def test_sigkilled_recorder_loses_at_most_the_flush_interval(procs: Procs, tmp_path: Path) -> None:
-    flush_s = 0.3
+def test_sigkilled_recorder_keeps_every_batch_it_acknowledged(procs: Procs, tmp_path: Path) -> None:
+    """Promise 7, as a count: after a SIGKILL and ``loco recover``, every seq ``0..have`` of the last
+    progress ack (``{"have": n}`` on ``loco/<run>/ack/c0``) the recorder sent before the kill is on
+    disk, once, in order (whatever came after the last ack may be lost: the collector's replay ring and
+spool hold it). The acks are watched by a subscriber of this test on the same router."""
+    import json
+    import threading
+
+    import zenoh
+
+    from pipeline.bus import ack_key
+    from tests.reliability.zenoh_util import plain_config
+
     router = start_router(procs)
     run, out = "kill", tmp_path / "runs"
     run_dir = out / run
-    recorder = procs.start("recorder", *recorder_args(run, out, router, "--flush-s", str(flush_s)))
-    wait_for(recorder.json_lines, 30, "the recorder to subscribe")
-    collector = procs.start("c0", *collector_args(run, "c0", router, "--seconds", "30"))
+    acked: list[int] = []
+    lock = threading.Lock()
 
-    def got(n: int) -> bool:
-        m = read_manifest(run_dir)
-        return m is not None and m.collectors.get("c0") is not None and m.collectors["c0"].received >= n
+    def on_ack(sample) -> None:
+        body = json.loads(bytes(sample.payload.to_bytes()))
+        if "have" in body:
+            with lock:
+                acked.append(int(body["have"]))
 
-    wait_for(lambda: got(40), 40, "c0's batches")
-    killed_ns = time.time_ns()
-    recorder.send(signal.SIGKILL)
-    recorder.wait(10)
+    watcher = zenoh.open(plain_config("peer", connect=[router]))
+    sub = watcher.declare_subscriber(ack_key(run, "c0"), on_ack)
+    try:
+        recorder = procs.start("recorder", *recorder_args(run, out, router, "--flush-s", "0.3"))
+        wait_for(recorder.json_lines, 30, "the recorder to subscribe")
+        collector = procs.start("c0", *collector_args(run, "c0", router, "--seconds", "30"))
+        wait_for(lambda: len(acked) >= 3 and acked[-1] >= 40, 60, "progress acks past seq 40")
+        recorder.send(signal.SIGKILL)
+        recorder.wait(10)
+    finally:
+        sub.undeclare()
+        watcher.close()
+    with lock:  # every ack it sent before it died counts: each one claims its batches are on disk
+        confirmed = max(acked)
     collector.send(signal.SIGTERM)
     segments = sorted(run_dir.glob("*.mcap"))
     assert segments
@@ -155,12 +176,7 @@ def test_sigkilled_recorder_loses_at_most_the_flush_interval(procs: Procs, tmp_p
     assert done.returncode in (0, 1), done.stderr
     assert "Traceback" not in done.stderr
     shutil.move(fixed, damaged)
-    from pipeline.archive.reader import open_run
-
-    last_log = max(m.log_time for _, _, m in open_run(run_dir, strict=True).iter_raw(("tx",)))
-    lost_window_s = (killed_ns - last_log) / 1e9
-    seqs = sorted(mcap_seqs(run_dir)["c0"])
-    assert seqs == list(range(len(seqs))), "recovered data has holes"
-    # what reached disk is everything received up to one flush interval (+ scheduling slack) before the kill
-    assert lost_window_s <= flush_s + 1.0, lost_window_s
-    print(f"SIGKILL: {len(seqs)} batches recovered, newest {lost_window_s:.2f} s before the kill (flush {flush_s} s)")
+    seqs = mcap_seqs(run_dir)["c0"]  # file order, duplicates kept
+    assert seqs == list(range(len(seqs))), "recovered data has holes, duplicates or is out of order"
+    assert len(seqs) >= confirmed + 1, f"acknowledged up to seq {confirmed}, only {len(seqs)} batches on disk"
+    print(f"SIGKILL: {len(seqs)} batches recovered, the last ack before the kill confirmed 0..{confirmed}")
