@@ -272,39 +272,45 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     from pipeline.archive.writer import SegmentWriter, WriterConfig
+
+    class Clock:  # fake monotonic time: 0.25 s per write
+        now = 0.0
+        def __call__(self):
+            return self.now
+
+    clock = Clock()
     cfg = WriterConfig(attach_mjcf=False, chunk_size=1 << 30, flush_interval_s=float(sys.argv[2]))
-    writer = SegmentWriter(sys.argv[1], "k", cfg)
+    writer = SegmentWriter(sys.argv[1], "k", cfg, clock=clock)
     payload = bytes(2000)
-    i = 0
-    while True:
-        writer.write_batch("c0", i, payload, time.time_ns(), time.time_ns())
-        print(i, time.monotonic(), flush=True)
-        i += 1
-        time.sleep(0.005)
+    for i in range(int(sys.argv[3])):
+        writer.write_batch("c0", i, payload, i, i)
+        print(i, clock.now, flush=True)
+        clock.now += 0.25
+    print("done", flush=True)
+    time.sleep(120)  # killed here, with the last chunk still open
     """
 )
 
 
 def test_sigkill_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
-    """A writer killed with SIGKILL keeps every message written up to ``flush_interval_s`` before the
-    kill (chunks are huge, so only the time-based flush puts anything on disk)."""
-    interval = 0.2
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path), str(interval)], stdout=subprocess.PIPE,
-                             text=True)
+    """A writer killed with SIGKILL keeps every message written at least ``flush_interval_s`` (of its
+    clock, a fake one here) before its last write; chunks are huge, so only the time-based flush puts
+    anything on disk, and the messages after the last flush are lost (the kill is not vacuous)."""
+    interval, n = 1.0, 40
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path), str(interval), str(n)],
+                             stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     lines: list[tuple[int, float]] = []
     for line in child.stdout:
+        if line.strip() == "done":
+            break
         seq, t = line.split()
         lines.append((int(seq), float(t)))
-        if lines[-1][1] - lines[0][1] > 0.7:
-            break
     child.kill()
     child.wait()
-    lines += [(int(s), float(t)) for s, t in (line.split() for line in child.stdout.read().splitlines())]
-    killed_at = lines[-1][1]
-    report = SegmentReader(tmp_path / "k-0000.mcap", strict=False).read_report()
-    kept = report.messages
-    assert kept > 0
-    lost = [t for seq, t in lines if seq >= kept]
-    # Everything written more than one interval (plus scheduling slack) before the kill survived.
-    assert all(killed_at - t <= interval + 0.1 for t in lost), (kept, len(lines))
+    assert [seq for seq, _ in lines] == list(range(n))
+    last_t = lines[-1][1]
+    must_keep = sum(1 for _, t in lines if t <= last_t - interval)  # 0..35 at 0.25 s per write
+    kept = SegmentReader(tmp_path / "k-0000.mcap", strict=False).read_report().messages
+    assert must_keep == 36
+    assert must_keep <= kept < n, kept
