@@ -84,20 +84,18 @@ def test_bench_pipeline_prints_the_fields(tmp_path: Path) -> None:
     for name in ("recorder_transitions_per_s", "raw_mcap_write_transitions_per_s", "read_mb_per_s",
                  "raw_read_mb_per_s", "floor_read_mb_per_s"):
         assert record[name] > 0, name
-    assert record["write_ratio"] == pytest.approx(
-        record["recorder_transitions_per_s"] / record["raw_mcap_write_transitions_per_s"], rel=0.01)
-    assert record["read_ratio"] == pytest.approx(record["read_mb_per_s"] / record["raw_read_mb_per_s"], abs=2e-3)
-    assert record["floor_ratio"] == pytest.approx(record["read_mb_per_s"] / record["floor_read_mb_per_s"], abs=2e-3)
+    for name in ("write_ratio", "read_ratio", "floor_ratio"):  # how each is computed: test_archive_cli.py
+        assert record[name] > 0, name                        # (fake timings, exact ratios)
 
 
 @pytest.mark.parametrize("bad", [("--transitions", "0"), ("--envs", "-2"), ("--seconds", "-1"), ("--noise", "-0.5"),
                                  ("--run-id", "bad/id")])
 def test_launch_refuses_bad_collector_arguments_before_starting_anything(tmp_path: Path, bad: tuple[str, str]) -> None:
-    started = time.monotonic()
     proc = _loco("launch", "--run-id", "V1", "--out", str(tmp_path / "runs"), *bad, "--no-progress", cwd=tmp_path)
-    _, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
-    assert time.monotonic() - started < 20 and not (tmp_path / "runs").exists()  # no process, no run dir
+    # nothing started: no run dir, no status line from a child, no process left behind
+    assert out == "" and not (tmp_path / "runs").exists() and not list(tmp_path.rglob("*.mcap")), out
 
 
 def test_launch_refuses_a_tampered_checkpoint_up_front(tmp_path: Path) -> None:

@@ -52,7 +52,10 @@ def test_learn_writes_checkpoint_manifest_and_csv(archive: Path, tmp_path: Path,
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [0, 10, 20]
     assert {"iteration", "train_loss", "val_loss", "val_loss_norm"} <= set(rows[0])
-    assert float(rows[0]["val_loss_norm"]) == 1.0
+    # the CSV's last row is what the manifest reports, and the curve moved (three distinct evaluations)
+    assert float(rows[-1]["val_loss"]) == pytest.approx(m.metrics["val_loss"], rel=1e-5)  # the CSV keeps 6 digits
+    assert float(rows[-1]["val_loss_norm"]) == pytest.approx(m.metrics["val_loss_norm"], rel=1e-5)
+    assert len({r["val_loss"] for r in rows}) == 3 and float(rows[-1]["val_loss_norm"]) != 1.0
     model = c.build()
     q = torch.zeros(2, 18)
     assert model.step(q, q, torch.zeros(2, 12))[0].shape == (2, 18)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torchrl.data import TensorDictReplayBuffer
@@ -34,6 +35,31 @@ def test_load_dataset_returns_the_offline_dataset_rows(archive: Path) -> None:
     assert rb.sample().batch_size == torch.Size([32])
     everything = load_dataset(f"loco:{archive}", split="all")
     assert len(everything) == len(rb.dataset.td)
+
+
+def test_load_dataset_rows_are_the_archived_rows(archive: Path) -> None:
+    """Against the saved columns themselves (not the adapter's own constructor): the train, val and test
+    buffers partition the 240 archived rows, whole episodes each, and every row's action, reward and
+    observations are the archived ones (rows in the documented (collector, episode, step) order)."""
+    with np.load(archive / "run-0000.npz") as f:
+        raw = {k: f[k] for k in ("episode_id", "step", "action", "reward", "obs", "next_obs", "collector_id")}
+    order = np.lexsort((raw["step"], raw["episode_id"], raw["collector_id"]))
+    rows, episodes = [], []
+    for split in ("train", "val", "test"):
+        td = load_dataset(f"loco:{archive}", split=split, batch_size=8)[:]
+        r = td["row"].numpy()
+        src = order[r]
+        np.testing.assert_array_equal(td["step"].numpy(), raw["step"][src])
+        np.testing.assert_allclose(td["action"].numpy(), raw["action"][src], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(td["next", "reward"].numpy()[:, 0], raw["reward"][src], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(td["observation"].numpy(), raw["obs"][src], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(td["next", "observation"].numpy(), raw["next_obs"][src], rtol=1e-5, atol=1e-5)
+        rows.append(r)
+        episodes.append(set(raw["episode_id"][src].tolist()))
+        assert len(r) > 0, split
+    all_rows = np.concatenate(rows)
+    assert sorted(all_rows.tolist()) == list(range(240))  # each archived row in exactly one split
+    assert not (episodes[0] & episodes[1] or episodes[0] & episodes[2] or episodes[1] & episodes[2])
 
 
 def test_load_dataset_bad_input(tmp_path: Path, archive: Path) -> None:

@@ -134,8 +134,30 @@ def test_bench_functions_report_positive_rates(tmp_path: Path) -> None:
     write_synthetic_run(tmp_path / "run", "run", batches=3)
     rates = bench.read_rates(tmp_path / "run", repeats=1)
     assert rates.archive_mb_per_s > 0 and rates.raw_mb_per_s > 0 and rates.floor_mb_per_s > 0
-    assert rates.ratio == rates.archive_mb_per_s / rates.raw_mb_per_s
-    assert rates.floor_ratio == rates.archive_mb_per_s / rates.floor_mb_per_s
+
+
+def test_read_rates_are_segment_bytes_over_the_best_time_of_each_reader(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With a fake timer (floor, raw, archive take 1, 2, 4 s in the first round and half that in the
+    second): each rate is the run's segment bytes / 1e6 over its best time, and the ratios are the
+    inverse time ratios, archive / raw = 0.5 and archive / floor = 0.25. The readers really run."""
+    write_synthetic_run(tmp_path / "run", "run", batches=3)
+    size = sum(p.stat().st_size for p in (tmp_path / "run").glob("*.mcap"))
+    seconds = iter([1.0, 2.0, 4.0, 0.5, 1.0, 2.0])  # interleaved: floor, raw, archive per round
+    ran: list[str] = []
+
+    def fake_timed(fn) -> float:
+        fn()
+        ran.append(fn.__name__)
+        return next(seconds)
+
+    monkeypatch.setattr(bench, "_timed", fake_timed)
+    rates = bench.read_rates(tmp_path / "run", repeats=2)
+    assert ran == ["floor", "raw", "archive"] * 2
+    assert rates.floor_mb_per_s == pytest.approx(size / 1e6 / 0.5)
+    assert rates.raw_mb_per_s == pytest.approx(size / 1e6 / 1.0)
+    assert rates.archive_mb_per_s == pytest.approx(size / 1e6 / 2.0)
+    assert rates.ratio == pytest.approx(0.5) and rates.floor_ratio == pytest.approx(0.25)
 
 
 def test_recover_is_not_a_dead_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

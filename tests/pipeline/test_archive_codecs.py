@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 from pathlib import Path
 
 import lz4.frame
@@ -114,9 +115,19 @@ def test_chunk_payloads_equal_what_mcap_decompresses(tmp_path: Path, compression
     payloads = [bytes(p) for p in iter_chunk_payloads(path)]
     with open(path, "rb") as f:
         messages = [bytes(m.data) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
-    joined = b"".join(payloads)
     assert len(payloads) >= 6
-    assert all(m in joined for m in messages)  # every message's bytes, in the chunks' records
+    # parse the decompressed records (opcode u8, length u64, content; a Message is opcode 0x05 with
+    # channel u16, sequence u32, log and publish time u64, then the data): the same messages, in order
+    from_chunks = []
+    for payload in payloads:
+        pos = 0
+        while pos < len(payload):
+            opcode, length = struct.unpack_from("<BQ", payload, pos)
+            if opcode == 0x05:
+                from_chunks.append(payload[pos + 9 + 22 : pos + 9 + length])
+            pos += 9 + length
+        assert pos == len(payload)  # whole records, nothing left over
+    assert from_chunks == messages
     assert sum(len(p) for p in payloads) == SegmentReader(path).read_report().uncompressed_bytes
 
 

@@ -51,9 +51,26 @@ def test_bench_sim_prints_json_fields() -> None:
     assert out.returncode == 0, out.stderr
     record = json.loads(out.stdout.strip().splitlines()[-1])
     assert record["bench"] == "sim" and record["envs"] == 4
-    assert (record["transitions_per_s"] > 0 and record["ratio"] == round(
-        record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"], 3
-    )) or abs(record["ratio"] - record["transitions_per_s"] / record["raw_mujoco_transitions_per_s"]) < 1e-2
+    assert record["transitions_per_s"] > 0 and record["raw_mujoco_transitions_per_s"] > 0 and record["ratio"] > 0
+
+
+def test_bench_sim_rates_are_transitions_over_the_best_round(monkeypatch) -> None:
+    """With fake round times (env 2, 1 s; bare 0.5, 0.25 s) around the real rounds: the rates are
+    envs x steps over the best round of each, and the ratio is bare time / env time = 0.25."""
+    from pipeline.sim import bench
+
+    env_s, bare_s = iter([2.0, 1.0]), iter([0.5, 0.25])
+    real_env, real_bare = bench._env_round, bench._bare_round
+
+    def env_round(cfg):
+        _, *rest = real_env(cfg)
+        return (next(env_s), *rest)
+
+    monkeypatch.setattr(bench, "_env_round", env_round)
+    monkeypatch.setattr(bench, "_bare_round", lambda *a: (real_bare(*a), next(bare_s))[1])
+    record = bench.run(bench.SimBenchConfig(envs=2, steps=3, rounds=2))
+    assert record["transitions_per_s"] == 6 / 1.0 and record["raw_mujoco_transitions_per_s"] == 6 / 0.25
+    assert record["ratio"] == 0.25 and record["substeps"] > 0
 
 
 def test_version_and_torchrl_logs_off_stdout() -> None:

@@ -188,10 +188,10 @@ def test_recorder_user_errors_are_one_line(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-m", "pipeline.cli", "record", "--run-id", "bad/id"],
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and "run-id" in out.stderr
-    started = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "pipeline.cli", "record", "--zenoh-config", "missing.json5"],
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert out.returncode == 2 and "no Zenoh config file" in out.stderr and time.monotonic() - started < 30
+    assert out.returncode == 2 and "no Zenoh config file" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not list(tmp_path.rglob("*.mcap"))  # refused, not run
 
 
 @pytest.mark.timeout(90)

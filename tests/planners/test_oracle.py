@@ -7,6 +7,8 @@ import torch
 
 from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
+from pipeline.sim.frames import heading_origin, to_heading_frame
+from pipeline.sim.state import mujoco_to_generalized
 from planners.mppi import MPPI, MPPIConfig
 from planners.oracle import MujocoWorld, OracleRoot
 
@@ -26,14 +28,23 @@ def root_of(env: Go1BatchEnv) -> OracleRoot:
 
 
 def test_rollout_reproduces_the_env_step() -> None:
+    """The oracle's rollout of 3 actions gives the env's own next states, every one of the 36 entries
+    (q, qd in the root's heading frame) of every step, and the env's base path."""
     env = make_env()
     world = MujocoWorld(env.models[0], env.substeps)
     actions = np.random.default_rng(0).normal(0, 0.5, (3, 12))
-    predicted = world.rollout(root_of(env), torch.as_tensor(actions, dtype=torch.float32)[None])
-    heights = [env.step(a[None]).next_qpos[0, 2] for a in actions]
+    root = root_of(env)
+    q0, _ = mujoco_to_generalized(env.datas[0].qpos.copy(), np.zeros(18))
+    predicted = world.rollout(root, torch.as_tensor(actions, dtype=torch.float32)[None])
+    outs = [env.step(a[None]) for a in actions]
     world.close()
-    np.testing.assert_allclose(predicted.states[0, :, 2].numpy(), heights, atol=1e-5)  # float32 round trip
-    assert predicted.rewards.shape == (1, 3) and predicted.base_xyz.shape == (1, 4, 3)
+    q, qd = mujoco_to_generalized(np.stack([o.next_qpos[0] for o in outs]), np.stack([o.next_qvel[0] for o in outs]))
+    q, qd, _ = to_heading_frame(q, qd, heading_origin(q0))
+    expected = np.concatenate([q, qd], -1)  # (3, 36)
+    assert predicted.states.shape == (1, 3, 36) and predicted.base_xyz.shape == (1, 4, 3)
+    np.testing.assert_allclose(predicted.states[0].numpy(), expected, atol=2e-5, rtol=1e-5)  # float32 round trip
+    np.testing.assert_allclose(predicted.base_xyz[0, 1:].numpy(), q[:, :3], atol=2e-5)
+    assert predicted.rewards.shape == (1, 3)
 
 
 def closed_loop_return(env: Go1BatchEnv, act: object, steps: int) -> tuple[float, bool]:

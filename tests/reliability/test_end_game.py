@@ -166,14 +166,13 @@ def test_killed_recorder_spools_then_restart_and_ingest_leave_every_seq_exactly_
         done[cid] = proc.last_json()
         assert done[cid]["spooled"] > 0 and done[cid]["spool"] and not done[cid]["acked"]
         assert "spooled to" in proc.stderr and "loco ingest" in proc.stderr
-    # a recorder started after the collectors have left: finishes after --lost-grace-s, names the loss
-    started = time.monotonic()
+    # a recorder started after the collectors have left: both count as finished once --lost-grace-s
+    # has run out (not stopped: lost), so --until-collectors-stop 2 ends it; it names the loss
     second = procs.start("recorder2", *recorder_args(run, out, router, "--until-collectors-stop", "2",
                                                      "--lost-grace-s", "3"))
-    assert second.wait(30) == 0, second.stderr
-    took = time.monotonic() - started
-    assert took < 3 + 12, f"the restarted recorder took {took:.1f} s"
+    assert second.wait(60) == 0, second.stderr  # a hang guard, not a speed claim
     summary = second.last_json()
+    assert summary["exit"] == "collectors_stopped", summary
     assert summary["lost"] == ["c0", "c1"] and summary["restored_batches"] > 0
     manifest = read_manifest(out / run)
     assert manifest is not None

@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
+
 from pipeline.bus import BusConfig, ack_key, block_wait_before_close_us, build_config, open_session
 
 
@@ -53,9 +55,11 @@ def _staged_recorder(tmp_path: Path, flush_s: float, **kw):
 
 def _settle(stage, timeout: float = 5.0) -> None:
     """Wait until the writer thread has run every call submitted so far."""
-    t0 = time.monotonic()
+    deadline = time.monotonic() + timeout
     while stage.done < stage.submitted:
-        assert time.monotonic() - t0 < timeout and stage.error is None
+        assert stage.error is None, stage.error
+        if time.monotonic() > deadline:  # a hang guard, not a speed claim
+            raise TimeoutError(f"the writer thread ran {stage.done} of {stage.submitted} calls in {timeout} s")
         time.sleep(0.01)
 
 
@@ -126,6 +130,7 @@ def test_recorder_confirms_only_complete_stopped_collectors(tmp_path: Path) -> N
     assert recorder._done_waiting([None]) and recorder.exit_reason == "collectors_stopped"
 
 
+@pytest.mark.timeout(60)
 def test_collector_linger_ends_on_a_confirmation_of_its_last_seq() -> None:
     from collectors.publisher import CollectorBus
 
@@ -133,8 +138,7 @@ def test_collector_linger_ends_on_a_confirmation_of_its_last_seq() -> None:
     try:
         bus = CollectorBus(session, "h", "c0", 42, "scripted", ("r",))
         bus.stats.last_seq = 7
-        t0 = time.monotonic()
-        assert not bus.wait_acked(0.2) and time.monotonic() - t0 >= 0.2  # nobody confirms: the full linger
+        assert not bus.wait_acked(0.2)  # nobody confirms: the linger runs out unconfirmed
 
         def ack(last_seq: int | str) -> SimpleNamespace:
             payload = last_seq.encode() if isinstance(last_seq, str) else json.dumps({"last_seq": last_seq}).encode()
@@ -144,8 +148,9 @@ def test_collector_linger_ends_on_a_confirmation_of_its_last_seq() -> None:
         bus._on_ack(ack(6))  # the recorder still misses seq 7
         assert bus.acked_seq == 6 and not bus.wait_acked(0.1)
         threading.Timer(0.2, bus._on_ack, args=(ack(7),)).start()
-        t0 = time.monotonic()
-        assert bus.wait_acked(5.0) and time.monotonic() - t0 < 2.0
+        # the confirmation ends the wait: a linger far beyond the test's timeout (60 s) returns True,
+        # so the wait was ended by the ack, not by running its time out
+        assert bus.wait_acked(3600.0) and bus.acked_seq == 7
         cancel = threading.Event()
         cancel.set()
         bus.stats.last_seq = 9

@@ -173,17 +173,24 @@ def test_run_manifest_rejects_bad_json(change: dict, match: str) -> None:
 
 
 def test_older_known_version_is_upgraded(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Simulate a future v2 that renamed "errors" to "problems": a v1 file must still load.
+    """Simulate two future versions: each upgrade step marks the manifest it rewrites, so a v1 file
+    loads through both steps in order, a v2 file through the second only, and a v3 file through none."""
     def v1_to_v2(obj: dict) -> dict:
-        return {**obj, "schema_version": 2}
+        return {**obj, "schema_version": 2, "errors": [*obj["errors"], "upgraded 1->2"]}
+
+    def v2_to_v3(obj: dict) -> dict:
+        return {**obj, "schema_version": 3, "errors": [*obj["errors"], "upgraded 2->3"]}
 
     text_v1 = _run().to_json()
-    monkeypatch.setattr(manifest_module, "RUN_MANIFEST_VERSION", 2)
-    monkeypatch.setattr(manifest_module, "_RUN_UPGRADES", {1: v1_to_v2})
-    assert RunManifest.from_json(text_v1) == _run()
-    assert json.loads(_run().to_json())["schema_version"] == 2
-    with pytest.raises(SchemaError, match="schema_version 3 is newer"):
-        RunManifest.from_json(_edit(text_v1, schema_version=3))
+    base = list(_run().errors)
+    monkeypatch.setattr(manifest_module, "RUN_MANIFEST_VERSION", 3)
+    monkeypatch.setattr(manifest_module, "_RUN_UPGRADES", {1: v1_to_v2, 2: v2_to_v3})
+    assert list(RunManifest.from_json(text_v1).errors) == [*base, "upgraded 1->2", "upgraded 2->3"]
+    assert list(RunManifest.from_json(_edit(text_v1, schema_version=2)).errors) == [*base, "upgraded 2->3"]
+    assert RunManifest.from_json(_edit(text_v1, schema_version=3)) == _run()
+    assert json.loads(_run().to_json())["schema_version"] == 3
+    with pytest.raises(SchemaError, match="schema_version 4 is newer"):
+        RunManifest.from_json(_edit(text_v1, schema_version=4))
 
 
 # --------------------------------------------------------------------------------- checkpoint manifest
