@@ -54,10 +54,17 @@ MODULES: dict[str, Target] = {
     ),
     "mppi": Target(
         "planners/mppi.py",
-        ("tests/planners/test_mppi.py",),
+        ("tests/planners/test_mppi.py", "tests/planners/test_mppi_weighting.py"),
         ("elite_scores", "discounted_returns", "MPPI.plan"),
     ),
-    "transition": Target("schemas/transition.py", ("tests/schemas/test_transition.py",)),
+    "transition": Target(
+        "schemas/transition.py",
+        (
+            "tests/schemas/test_transition.py",
+            "tests/schemas/test_transition_edges.py",
+            "tests/pipeline/test_archive_reader_validation.py",  # decode_layout's tests
+        ),
+    ),
     "reader": Target(
         "pipeline/archive/reader.py",
         (
