@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench clean
+.PHONY: demo test test-all lint bench mutate clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,6 +28,17 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/loco bench sim
+
+# Mutation testing (docs/mutation.md), not part of `make test`: one module after another, one worker,
+# niced, each capped at MUTATE_CAP_S seconds. `make mutate MODULES="accounting mppi"` for some of them.
+MUTATE_STAMP := $(VENV)/.mutate-installed
+MODULES ?=
+$(MUTATE_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test,mutate]'
+	touch $(MUTATE_STAMP)
+
+mutate: $(MUTATE_STAMP)
+	nice -n 15 env OMP_NUM_THREADS=1 $(BIN)/python tools/mutate.py $(MODULES)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
