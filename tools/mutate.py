@@ -44,6 +44,8 @@ class Target:
     """The targeted tests that must kill its mutants."""
     functions: tuple[str, ...] = ()
     """Only mutants of these functions count (``Class.method`` or ``function``); empty: the whole file."""
+    select: str = ""
+    """A pytest ``-k`` expression narrowing ``tests`` (empty: all of them)."""
 
 
 LNN = "LagrangianDynamics."
@@ -84,6 +86,8 @@ MODULES: dict[str, Target] = {
                 "forward_dynamics", "step",
             )
         ),
+        # the tests that run the inference path (the whole two files take ~100 s a mutant here)
+        "inference or grad_mode or substeps",
     ),
 }
 """Smallest first: the order `make mutate` runs them in."""
@@ -126,7 +130,7 @@ def _setup_cfg(t: Target) -> str:
         "[mutmut]\n"
         f"source_paths = {t.source}\n"
         f"also_copy =\n    {lines(r + '/' for r in ROOMS)}\n"
-        f"pytest_add_cli_args_test_selection =\n    {lines(t.tests)}\n"
+        f"pytest_add_cli_args_test_selection =\n    {lines(t.tests + (('-k', t.select) if t.select else ()))}\n"
         "pytest_add_cli_args =\n    -q\n    -p\n    no:cacheprovider\n"
         "use_git_change_detection = false\n"
     )
@@ -142,7 +146,7 @@ def run_module(name: str, t: Target, root: Path, cap_s: float) -> dict:
     tests = tuple(p for p in t.tests if (work / p).is_file())
     if not tests:
         raise SystemExit(f"mutate: none of {t.tests} exists in {TREE}")
-    t = Target(t.source, tests, t.functions)
+    t = Target(t.source, tests, t.functions, t.select)
     (work / "setup.cfg").write_text(_setup_cfg(t))
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=str(work), CI="")
     mutmut = [sys.executable, "-m", "mutmut"]

@@ -8,7 +8,7 @@ import math
 
 import torch
 
-from planners.mppi import discounted_returns, elite_scores
+from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, elite_scores
 
 
 def _hand_scores(returns: list[float], tau: float) -> list[float]:
@@ -38,3 +38,43 @@ def test_discounted_returns_keep_the_rewards_precision() -> None:
     got = discounted_returns(rewards, value, gamma)
     assert got.dtype == torch.float64
     torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64), rtol=1e-14, atol=1e-14)
+
+
+class _QuadraticWorld:
+    """Reward ``-|a - target|²`` per step; records every batch of actions it was asked to roll out."""
+
+    action_dim = 2
+
+    def __init__(self) -> None:
+        self.target = torch.tensor([0.7, -0.4])
+        self.seen: list[torch.Tensor] = []
+
+    def rollout(self, root, actions: torch.Tensor) -> Rollout:
+        self.seen.append(actions.clone())
+        rewards = -((actions - self.target) ** 2).sum(-1)  # (S, H)
+        return Rollout(actions=actions, rewards=rewards, terminal_value=torch.zeros(actions.shape[0]))
+
+    def policy_rollout(self, *args, **kwargs) -> None:
+        return None
+
+
+def test_plan_mean_and_std_are_the_score_weighted_elite_moments() -> None:
+    """One iteration, ``output="mean"``: the plan is the ``elite_scores``-weighted mean of the top-k
+    candidates by discounted return, and the new std blends their weighted spread (about that mean)
+    with the initial std by ``smoothing``; recomputed here from the candidates the world saw."""
+    cfg = MPPIConfig(horizon=3, samples=16, iterations=1, elites=5, policy_trajectories=0, temperature=0.7,
+                     smoothing=0.8, init_std=0.5, min_std=1e-6, max_std=10.0, output="mean", seed=3)
+    world = _QuadraticWorld()
+    result = MPPI(world, cfg).plan(None)
+    (cand,) = world.seen
+    returns = discounted_returns(-((cand - world.target) ** 2).sum(-1), torch.zeros(16), cfg.gamma)
+    top_r, idx = torch.topk(returns, cfg.elites)
+    w = elite_scores(top_r, cfg.temperature)
+    elite = cand[idx]
+    mean = torch.einsum("k,kha->ha", w, elite)
+    spread = torch.einsum("k,kha->ha", w, (elite - mean) ** 2).sqrt()
+    torch.testing.assert_close(result.mean, mean, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(result.std, cfg.smoothing * spread + (1 - cfg.smoothing) * cfg.init_std,
+                               rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(mean, elite.mean(0), atol=1e-3)  # the weights matter here
+    assert float(result.best_return) == float(top_r[0])
