@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("pipeline.archive.recover:main", "rewrite a truncated MCAP segment from its complete chunks"),
     "export": ("pipeline.archive.export:main", "export a run to partitioned Parquet"),
     "ingest": ("pipeline.archive.ingest:main", "merge collectors' spools into a run, exactly once"),
+    "reindex": ("pipeline.archive.reindex:main", "rebuild a run's manifest.json from its segments and spools"),
     "train-expert": ("learners.ppo.train:main", "train the PPO expert (asymmetric actor-critic)"),
     "eval-expert": ("learners.ppo.evaluate:main", "evaluate the PPO expert over a command sweep"),
     "convert-expert": ("learners.ppo.checkpoint:main", "rewrite an old-layout expert (latest/actor.pt) into the store"),

@@ -32,12 +32,14 @@ __all__ = [
     "EVENT_KINDS",
     "EVENT_SCHEMA",
     "EVENT_VERSION",
+    "LEGACY_START_KEYS",
     "START_KEYS",
     "Event",
     "RunLayout",
     "StartInfo",
     "decode_event",
     "encode_event",
+    "upgrade_legacy_start",
 ]
 
 EVENT_SCHEMA = "loco.Event"
@@ -119,6 +121,25 @@ _START_TYPES: dict[str, str] = {
     "pid": "int>=0", "host": "str",
 }
 START_KEYS: frozenset[str] = frozenset(_START_TYPES)
+
+LEGACY_START_KEYS: frozenset[str] = START_KEYS - {"schema_version", "action_dim"}
+"""The keys of the untyped start events collectors wrote before :class:`StartInfo` (git 6e72f6e to
+feeb884, 2026-12-13 .. 2026-12-17). Such an event decodes: :func:`decode_event` fills in what those
+collectors implied (the transition schema version they wrote, 2, and the schema's fixed action width)
+and checks the rest like any start event. Any other key set is still an error."""
+LEGACY_START_SCHEMA_VERSION = 2
+"""The transition schema version every collector of the legacy start events wrote."""
+LEGACY_ACTION_DIM = 12
+"""The action width of the transition schema (fixed since v1)."""
+
+
+def upgrade_legacy_start(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A legacy (untyped) start event's ``data`` in the current form; other data unchanged (a copy)."""
+    out = dict(data)
+    if isinstance(data, Mapping) and set(data) == LEGACY_START_KEYS:
+        out["schema_version"] = LEGACY_START_SCHEMA_VERSION
+        out["action_dim"] = LEGACY_ACTION_DIM
+    return out
 
 
 def _start_value(key: str, value: Any, where: str) -> Any:
@@ -305,10 +326,13 @@ def decode_event(data: bytes | bytearray | memoryview | str) -> Event:
     _check_exact_keys(obj, _TOP_KEYS, "event")
     if not isinstance(obj["data"], dict):
         raise SchemaError(f"event: data must be a JSON object, got {type(obj['data']).__name__}")
+    data = obj["data"]
+    if obj["kind"] == "start":  # written before StartInfo: upgraded, then checked like a new one
+        data = upgrade_legacy_start(data)
     return Event(
         run_id=obj["run_id"],
         collector_id=obj["collector_id"],
         kind=obj["kind"],
         time_unix_ns=obj["time_unix_ns"],
-        data=obj["data"],
+        data=data,
     )

@@ -8,7 +8,10 @@ the same bytes are already there. The manifest is then rebuilt from what is on d
 recorder does; the ingested batches count as ``recovered``), so it says exactly which seqs are still
 missing. Running it again with the same spools adds nothing.
 
-Exit code: 0 merged (or nothing new), 2 bad input (a spool of another run, not MCAP, no run there).
+Exit code: 0 merged (or nothing new) and nothing missing, 1 merged but the run still misses batches
+(one stderr line names them per collector: the gap), 2 bad input (a spool of another run, not MCAP,
+no run there, another process writing the run). An unreadable ``manifest.json`` is rebuilt (one
+warning line), never a reason to refuse: the manifest is derived from the segments.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -60,26 +64,34 @@ def _spool_files(paths: tuple[Path, ...]) -> list[Path]:
 
 
 def ingest(spools: tuple[Path, ...], run_dir: Path) -> dict[str, object]:
-    """Merge ``spools`` into ``run_dir`` (see the module docstring); returns what was done."""
-    from pipeline.archive.writer import SegmentWriter, WriterConfig
-    from pipeline.record import RecordConfig, Recorder, peek_batch
+    """Merge ``spools`` into ``run_dir`` (see the module docstring), holding the run's lock
+    (:mod:`pipeline.runlock`: a live recorder refuses it); returns what was done."""
+    from pipeline.runlock import RunLock
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise UserError(f"--run {run_dir} is not a run directory")
+    with RunLock(run_dir, "loco ingest"):
+        return _ingest(spools, run_dir)
+
+
+def _ingest(spools: tuple[Path, ...], run_dir: Path) -> dict[str, object]:
+    from pipeline.archive.writer import SegmentWriter, WriterConfig
+    from pipeline.record import RecordConfig, Recorder, peek_batch
+
     manifest_path = run_dir / "manifest.json"
     old: RunManifest | None = None
     if manifest_path.exists():
         try:
             old = RunManifest.from_json(manifest_path.read_text())
-        except (SchemaError, UnicodeDecodeError) as err:
-            raise UserError(f"{manifest_path} is unreadable: {err}") from None
-    run_id = old.run_id if old is not None else run_dir.name
+        except (SchemaError, OSError, UnicodeDecodeError):
+            old = None  # derived data: rebuilt below from the segments (restore() says so in one line)
+    run_id = old.run_id if old is not None else _run_id_on_disk(run_dir)
     layout = (old.config.get("layout") if old is not None else None) or None
     have: set[tuple[str, int]] = set()
     events: set[bytes] = set()
     if any(run_dir.glob(f"{run_id}-*.mcap")):
-        run = open_run(run_dir, strict=False)
+        run = open_run(run_dir, strict=False, warn=False)
         for _, info, message in run.iter_raw(("tx", "ev")):
             if info.kind == "tx" and info.collector_id:
                 try:
@@ -137,7 +149,7 @@ def ingest(spools: tuple[Path, ...], run_dir: Path) -> dict[str, object]:
         for owner, seq, data in sorted(new_batches, key=lambda b: (b[0], b[1])):
             writer.write_batch(owner, seq, data, now, now)
         writer.close()
-    recorder = Recorder(RecordConfig(run_id=run_id, out=run_dir.parent))
+    recorder = Recorder(RecordConfig(run_id=run_id, out=run_dir.parent), prog="loco ingest")
     recorder.restore()
     ingested = Counter(owner for owner, _, _ in new_batches)
     for owner, n in ingested.items():
@@ -160,7 +172,32 @@ def ingest(spools: tuple[Path, ...], run_dir: Path) -> dict[str, object]:
     return {"run": str(run_dir), "spools": len(files), "batches": len(new_batches), "events": len(new_events),
             "duplicates": duplicates, "rejected": sum(rejected.values()), "missing": sum(a.missing for a in accounts),
             "per_collector": {cid: {"ingested": ingested.get(cid, 0), "missing": a.missing, "last_seq": a.last_seq,
-                                    "stopped": a.stopped} for cid, a in manifest.collectors.items()}}
+                                    "gaps": [list(g) for g in a.gaps], "stopped": a.stopped}
+                              for cid, a in manifest.collectors.items()}}
+
+
+def _run_id_on_disk(run_dir: Path) -> str:
+    """The run id the segments' names give (a run whose manifest is unreadable), else the folder's name."""
+    from pipeline.archive import layout
+
+    ids = {parsed[0] for p in run_dir.glob("*.mcap") if (parsed := layout.parse_segment_name(p.name))}
+    return next(iter(ids)) if len(ids) == 1 else run_dir.name
+
+
+def gap_line(result: dict[str, object]) -> str | None:
+    """One line naming the batches the run still misses after the merge (in no spool), or None."""
+    per = result["per_collector"]
+    assert isinstance(per, dict)
+    parts = []
+    for cid, c in sorted(per.items()):
+        if c["missing"]:
+            ranges = ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in c["gaps"][:4])
+            more = ",..." if len(c["gaps"]) > 4 else ""
+            parts.append(f"{cid} {c['missing']} (seq {ranges}{more})")
+    if not parts:
+        return None
+    return (f"the run still misses {result['missing']} batch(es) that no spool given holds: {'; '.join(parts)} "
+            "(a collector's summary names the seqs it could not spool)")
 
 
 @entry_point("loco ingest")
@@ -169,4 +206,8 @@ def main(argv: list[str]) -> int:
     cfg = parse(IngestConfig, argv, "loco ingest")
     result = ingest(cfg.spools, cfg.run)
     print(json.dumps(result, sort_keys=True))
+    gap = gap_line(result)
+    if gap is not None:
+        print(f"loco ingest: {gap}", file=sys.stderr, flush=True)
+        return 1
     return 0

@@ -18,6 +18,7 @@ killed right after a flush) read fine in both modes.
 from __future__ import annotations
 
 import hashlib
+import sys
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,25 +75,34 @@ TRAIN, VAL, TEST = 0, 1, 2
 _SPLIT_NAMES = ("train", "val", "test")
 
 
-def open_run(path: Path | str, *, strict: bool = True) -> Run:
+def open_run(path: Path | str, *, strict: bool = True, warn: bool = True) -> Run:
     """Open a run directory (``runs/<run_id>/``) or a single ``.mcap`` segment.
 
     A directory's segments are its files named ``<run_id>-<NNNN>.mcap``, in index order (the run id
     comes from ``manifest.json`` when present, else from the file names). Raises
     :class:`ArchiveError` for a path that is missing, holds no segment, or mixes run ids, and, when
     ``strict``, for segments the manifest lists that are missing.
+
+    The manifest is derived data (``loco reindex`` rebuilds it from the segments): an unreadable
+    ``manifest.json`` (cut short by a SIGKILL, damaged) does not make the run unreadable. The run is
+    then read from its segments alone, :attr:`Run.manifest` is ``None``, :attr:`Run.manifest_problem`
+    says why, and (``warn``) one warning line goes to stderr.
     """
     path = Path(path)
     if not path.exists():
         raise ArchiveError(f"{path} does not exist")
     manifest = None
+    problem: str | None = None
     if path.is_dir():
         manifest_path = path / "manifest.json"
         if manifest_path.is_file():
             try:
                 manifest = RunManifest.from_json(manifest_path.read_text())
             except (SchemaError, OSError, UnicodeDecodeError) as exc:
-                raise ArchiveError(f"{manifest_path}: {exc}") from None
+                problem = f"{manifest_path} is unreadable ({' '.join(str(exc).split())[:160]})"
+                if warn:
+                    print(f"warning: {problem}; reading the segments instead (rebuild it with "
+                          f"`loco reindex {path}`)", file=sys.stderr, flush=True)
         found: dict[str, list[tuple[int, Path]]] = {}
         for file in path.glob("*.mcap"):
             parsed = layout.parse_segment_name(file.name)
@@ -112,7 +122,9 @@ def open_run(path: Path | str, *, strict: bool = True) -> Run:
         segments = tuple(recovered_or(file) for _, file in sorted(found.get(run_id, [])))
         if not segments:
             raise ArchiveError(f"{path} holds no MCAP segment of run {run_id!r}")
-        return Run(path, run_id, segments, manifest, strict)
+        run = Run(path, run_id, segments, manifest, strict)
+        run.manifest_problem = problem
+        return run
     if path.suffix != ".mcap":
         raise ArchiveError(f"{path} is neither a run directory nor an .mcap file")
     parsed = layout.parse_segment_name(path.name)
@@ -185,6 +197,8 @@ class Run:
         self.manifest = manifest
         self.strict = strict
         self.reports: dict[Path, ReadReport] = {}
+        self.manifest_problem: str | None = None
+        """Why ``manifest.json`` could not be read (then :attr:`manifest` is None), or None."""
         self._collectors: tuple[str, ...] | None = None
 
     def __repr__(self) -> str:

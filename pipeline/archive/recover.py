@@ -129,10 +129,25 @@ def recover(source: Path | str, output: Path | str | None = None, *, force: bool
         raise ArchiveError("the output must not be the input file")
     if output.exists() and not force:
         raise ArchiveError(f"{output} exists (pass --force to overwrite)")
-    reader = SegmentReader(source, strict=False, sequential=True, read_attachments=True)
-    records = reader.records()
     if output.is_dir():
         raise ArchiveError(f"{output} is a directory; give a file name")
+    from pipeline.runlock import LOCK_NAME, RunLock
+
+    folder = output.parent
+    in_run = (folder / "manifest.json").exists() or (folder / LOCK_NAME).exists()
+    lock = RunLock(folder, "loco recover") if in_run else None
+    if lock is not None:  # writing into a run folder: one writer per run (a live recorder refuses us)
+        lock.acquire()
+    try:
+        return _recover(source, output, chunk_size)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _recover(source: Path, output: Path, chunk_size: int) -> RecoverResult:
+    reader = SegmentReader(source, strict=False, sequential=True, read_attachments=True)
+    records = reader.records()
     tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
     counts = {"schemas": 0, "channels": 0, "metadata": 0, "attachments": 0, "messages": 0}
     schema_ids: dict[int, int] = {}

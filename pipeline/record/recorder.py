@@ -26,6 +26,7 @@ from pipeline.record import transport
 from pipeline.record.accounting import CollectorState, peek_batch
 from pipeline.record.config import RecordConfig
 from pipeline.record.stage import Items, WriteStage
+from pipeline.runlock import RunLock
 from schemas import ID_PATTERN, RunLayout, RunManifest, SchemaError, decode, decode_event
 
 _FAR = 1 << 62
@@ -34,7 +35,7 @@ _FAR = 1 << 62
 class Recorder:
     """The recorder's state and loop (see :mod:`pipeline.record`). ``run()`` returns the summary."""
 
-    def __init__(self, cfg: RecordConfig, stop: threading.Event | None = None) -> None:
+    def __init__(self, cfg: RecordConfig, stop: threading.Event | None = None, prog: str = "loco record") -> None:
         if not ID_PATTERN.fullmatch(cfg.run_id):
             raise UserError(f"--run-id {cfg.run_id!r} must match {ID_PATTERN.pattern}")
         if cfg.history < 0 or cfg.queue_size < 1 or cfg.flush_s <= 0 or cfg.manifest_s <= 0:
@@ -48,6 +49,8 @@ class Recorder:
         if cfg.seq_window < 1 or cfg.max_payload_mb <= 0:
             raise UserError("--seq-window must be >= 1 and --max-payload-mb > 0")
         self.cfg = cfg
+        self.prog = prog
+        """The command whose name prefixes the stderr lines (``loco ingest`` / ``reindex`` reuse :meth:`restore`)."""
         self.stop = stop or threading.Event()
         self.run_dir = Path(cfg.out) / cfg.run_id
         self.collectors: dict[str, CollectorState] = {}
@@ -87,16 +90,18 @@ class Recorder:
         now = time.monotonic()
         if now - self._last_report >= 0.2:
             if self._suppressed:
-                print(f"loco record: ({self._suppressed} similar messages suppressed)", file=sys.stderr)
+                print(f"{self.prog}: ({self._suppressed} similar messages suppressed)", file=sys.stderr)
                 self._suppressed = 0
-            print(f"loco record: {line[:300]}", file=sys.stderr, flush=True)
+            print(f"{self.prog}: {line[:300]}", file=sys.stderr, flush=True)
             self._last_report = now
         else:
             self._suppressed += 1
 
     # ------------------------------------------------------------------ restart
-    def restore(self) -> None:
-        """Rebuild the accounting from segments already in the run directory (a restarted recorder)."""
+    def restore(self, run: Any = None) -> None:
+        """Rebuild the accounting from segments already in the run directory (a restarted recorder,
+        ``loco ingest``, ``loco reindex``; ``run``: the already opened run). The manifest is derived: an
+        unreadable one is rebuilt from the segments (one stderr line), never a reason to refuse."""
         from pipeline.archive import layout
         from pipeline.archive.reader import open_run
 
@@ -107,10 +112,12 @@ class Recorder:
                 old = RunManifest.from_json(manifest_path.read_text())
                 self.created_unix_ns = old.created_unix_ns
             except (SchemaError, OSError, UnicodeDecodeError) as err:
-                self._error(f"ignoring unreadable {manifest_path}: {err}")
-        if not any(self.run_dir.glob(f"{self.cfg.run_id}-*.mcap")):
-            return
-        run = open_run(self.run_dir, strict=False)
+                self._error(f"{manifest_path} is unreadable ({' '.join(str(err).split())[:120]}): "
+                            "rebuilding it from the segments")
+        if run is None:
+            if not any(self.run_dir.glob(f"{self.cfg.run_id}-*.mcap")):
+                return
+            run = open_run(self.run_dir, strict=False, warn=False)
         for _, info, message in run.iter_raw():
             if info.kind == "tx" and info.collector_id:
                 try:
@@ -122,6 +129,8 @@ class Recorder:
                     state.received += 1
                     state.transitions += rows
                     self.restored_batches += 1
+                elif old is None:  # on disk twice (written before runs had one writer): say so
+                    state.duplicates += 1
             elif info.kind == "ev" and info.collector_id:
                 data = bytes(message.data)
                 self.event_digests.add(hash(data))
@@ -490,10 +499,19 @@ class Recorder:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> dict[str, Any]:
+        """Record until the stop condition; returns the summary. Holds the run folder's lock
+        (:class:`pipeline.runlock.RunLock`) throughout: a second writer is refused before anything is written."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(self.run_dir, "loco record").acquire()  # one writer per run folder, before any write
+        try:
+            return self._run_locked()
+        finally:
+            lock.release()
+
+    def _run_locked(self) -> dict[str, Any]:
         from pipeline.archive.writer import SegmentWriter, WriterConfig
 
         cfg = self.cfg
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.restore()
         writer = SegmentWriter(
             self.run_dir, cfg.run_id,
