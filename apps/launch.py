@@ -14,9 +14,10 @@ its rows land in the same archive schema, named ``planner:<variant>/<version>+dr
 
 Every argument (and an expert's or the planner's checkpoints' sha256) is checked before a process starts. When a child
 dies, the launcher prints its own summary line (``"exit": "recorder_died"`` when the recorder left
-none) and one stderr line naming the child, its exit status and the last line of its log, and exits
-non-zero. A collector that no recorder confirmed leaves its spool in ``logs/spool-<collector>``
-(``loco ingest`` merges it).
+none, with ``"failed"``: each failed child's status and last error line) and one stderr line naming the
+child, its exit status and the last *error* line of its log (never a stack frame: a stack dump a
+SIGKILL left is skipped), and exits non-zero. A collector that no recorder confirmed leaves its spool
+in ``logs/spool-<collector>`` (``loco ingest`` merges it).
 
 Example::
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -268,16 +270,28 @@ def _signal_name(code: int) -> str:
     return f"status {code}"
 
 
+_STACK_LINE = re.compile(r"^(\s|Traceback \(most recent call last\)|Thread 0x|Current thread 0x|Stack \(most recent"
+                         r"|Fatal Python error|During handling of the above|The above exception|Extension modules:)")
+"""Lines of a Python traceback or a faulthandler stack dump (frames, source lines, their headers)."""
+_ERROR_WORDS = re.compile(r"error|exception|failed|fail:|no space|refus|denied|cannot|could not|lost|killed|"
+                          r"interrupted|timed out", re.IGNORECASE)
+
+
 def last_error_line(child: Child) -> str:
-    """The last non-empty line of the child's stderr log (else of its stdout), at most 200 characters."""
+    """The last *error* line of the child's stderr log (else of its stdout), at most 200 characters:
+    the last line naming an error (``loco record: writing stopped: ...``, a traceback's final
+    ``XError: ...`` line), never a stack frame or a faulthandler dump (what a SIGKILL by the launcher
+    leaves); without one, the last line that is not part of a stack."""
     for path in (child.err_path, child.out_path):
         try:
-            lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+            lines = [ln.rstrip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
             continue
-        if lines:
-            return lines[-1][:200]
-    return "(its log is empty)"
+        plain = [ln.strip() for ln in lines if not _STACK_LINE.match(ln)]
+        errors = [ln for ln in plain if _ERROR_WORDS.search(ln)]
+        if errors or plain:
+            return (errors or plain)[-1][:200]
+    return "(its log holds no error line)"
 
 
 def child_failures(recorder: Child, collectors: list[Child], interrupted: bool) -> list[tuple[Child, int]]:
@@ -369,6 +383,7 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
         summary = {"launch": run_id, "dir": str(run_dir), "exit": "recorder_died",
                    "children": {c.name: c.proc.returncode for c in children}}
     if failures:
+        summary = {**summary, "failed": {c.name: {"status": n, "last_error": last_error_line(c)} for c, n in failures}}
         child, status = failures[0]
         more = "; also " + ", ".join(f"{c.name} {_signal_name(n)}" for c, n in failures[1:]) if failures[1:] else ""
         print(f"loco launch: {child.name} exited with {_signal_name(status)}: {last_error_line(child)} "

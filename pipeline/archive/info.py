@@ -71,6 +71,8 @@ class _Collector:
     undecodable: int = 0
     events: int = 0
     announced_last_seq: int = -1
+    policies: dict[str, None] = field(default_factory=dict)
+    """Policy ids of its batches (and start event), in first-seen order."""
 
 
 def _wire_version(data: memoryview) -> str:
@@ -87,7 +89,7 @@ def summarize(path: Path | str) -> dict[str, Any]:
     Never raises for damaged segments: their problems are in ``errors`` and ``segments[i].error``.
     Raises :class:`~pipeline.archive.errors.ArchiveError` for a path that is not a run at all.
     """
-    run = open_run(path, strict=False)
+    run = open_run(path, strict=False, warn=False)  # an unreadable manifest is one of `errors`
     collectors: dict[str, _Collector] = {}
     versions: Counter[str] = Counter()
     reasons: Counter[str] = Counter()
@@ -121,6 +123,7 @@ def summarize(path: Path | str) -> dict[str, Any]:
                 c.batches += 1
                 c.transitions += batch.num_rows
                 c.seqs.append(header.seq)
+                c.policies.setdefault(header.policy_id, None)
                 c.episodes.update(np.unique(batch.column("episode_id").to_numpy()).tolist())
                 versions[_wire_version(message.data)] += 1
             elif info.kind == "ev":
@@ -132,7 +135,9 @@ def summarize(path: Path | str) -> dict[str, Any]:
                     continue
                 c.events += 1
                 event_kinds[event.kind] += 1
-                if event.kind == "stop":
+                if event.kind == "start":
+                    c.policies.setdefault(str(event.data["policy_id"]), None)
+                elif event.kind == "stop":
                     c.announced_last_seq = max(c.announced_last_seq, int(event.data["last_seq"]))
             else:
                 try:
@@ -173,6 +178,8 @@ def summarize(path: Path | str) -> dict[str, Any]:
         })
 
     manifest = run.manifest
+    if run.manifest_problem is not None:
+        errors.append(f"{run.manifest_problem}: read from the segments; rebuild it with `loco reindex {run.path}`")
     if manifest is not None and run.path.is_dir():
         errors += [f"{name}: listed in manifest.json, missing on disk" for name in manifest.segments
                    if not (run.path / name).is_file()]
@@ -184,6 +191,7 @@ def summarize(path: Path | str) -> dict[str, Any]:
         last = max(c.announced_last_seq, account.last_seq if account else -1)
         gaps, missing, duplicates = seq_gaps(c.seqs, last)
         out_collectors[cid] = {
+            "policy_id": ",".join(c.policies) or None,
             "batches": c.batches,
             "transitions": c.transitions,
             "episodes": len(c.episodes),
@@ -297,13 +305,14 @@ def format_table(summary: dict[str, Any]) -> str:
         lines.append(
             f"  {s['name']:<28} {_mb(s['bytes']):>11} {s['messages']:>9} {s['chunks']:>7} {seg_ratio:>6}  {state}"
         )
-    lines += ["", f"  {'collector':<16} {'batches':>8} {'transitions':>12} {'episodes':>9} {'seq':>13} "
+    lines += ["", f"  {'collector':<16} {'policy':<12} {'batches':>8} {'transitions':>12} {'episodes':>9} {'seq':>13} "
               f"{'gaps (seen)':>16} {'gaps (manifest)':>16} {'dup':>4} {'quar':>5}"]
     for cid, c in summary["collectors"].items():
         seq = f"{c['first_seq']}-{c['last_seq']}" if c["first_seq"] is not None else "-"
         manifest = _gaps_text(c["manifest"]["gaps"]) if c["manifest"] else "n/a"
         lines.append(
-            f"  {cid:<16} {c['batches']:>8} {c['transitions']:>12} {c['episodes']:>9} {seq:>13} "
+            f"  {cid:<16} {(c.get('policy_id') or '-'):<12} {c['batches']:>8} {c['transitions']:>12} "
+            f"{c['episodes']:>9} {seq:>13} "
             f"{_gaps_text(c['gaps']):>16} {manifest:>16} {c['duplicates']:>4} {c['quarantined']:>5}"
         )
     if summary["quarantine_reasons"]:
