@@ -9,7 +9,13 @@ every batch (``loco/<run>/ack/<collector>``), at most ``--linger-s`` seconds, so
 fetch missed batches from its cache. The last stdout line is a JSON summary of what it published
 (``"acked"``: whether a recorder confirmed). What no recorder confirmed is kept in a local spool
 (:mod:`collectors.spool`, ``--spool-dir``): then one stderr line says so and the exit status is 3;
-``loco ingest`` merges the spool into the run.
+``loco ingest`` merges the spool into the run. A spool write that fails (full disk) is an error: the
+summary's ``spool_failed`` / ``lost_seqs`` name the seqs not saved, one stderr line says so, exit 4.
+
+Flow control (``--flow-control``, on by default): the collector never runs more than
+``--cache-depth`` batches ahead of what a recorder confirmed durable; it pauses the sim instead, and
+after ``--stall-s`` without a new confirmation it stops (reason ``stalled``). So a recorder that stops
+writing stops the run rather than losing it: at most the cache depth is at stake, and it is spooled.
 
 Example::
 
@@ -46,6 +52,9 @@ from schemas import CURRENT_VERSION, FIELDS_BY_NAME, ID_PATTERN, StartInfo
 
 SPOOLED_EXIT = 3
 """Exit status of a collector that left unconfirmed batches in its spool."""
+SPOOL_FAILED_EXIT = 4
+"""Exit status of a collector whose spool could not save some batches (full disk, I/O error): the
+summary's ``spool_failed`` names them, ``lost`` those no recorder confirmed either."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +140,8 @@ def check_config(cfg: CollectConfig) -> None:
         raise UserError("--linger-s must be >= 0 and --heartbeat-s > 0")
     if cfg.publish.cache_depth < 1 or cfg.publish.queue_size < 1:
         raise UserError("--cache-depth and --queue-size must be >= 1")
+    if cfg.publish.stall_s <= 0:
+        raise UserError("--stall-s must be > 0")
 
 
 def collector_env_config(cfg: CollectConfig, obs: Any = None) -> Any:
@@ -185,6 +196,8 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
             session, cfg.run_id, cfg.collector_id, env.obs_dim, policy.policy_id, reward_terms, cfg.publish
         )
         bus.on_evict = spool.add_batch
+        deadline = None if cfg.seconds is None else time.monotonic() + cfg.seconds
+        bus.cancel = lambda: stop.event.is_set() or (deadline is not None and time.monotonic() >= deadline)
         bus.event("start", StartInfo(
             schema_version=CURRENT_VERSION, obs_dim=env.obs_dim, obs_extras=tuple(env_cfg.obs.extras()),
             action_dim=int(FIELDS_BY_NAME["action"].resolve_width(env.obs_dim, len(reward_terms)) or 0),
@@ -198,10 +211,12 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
         policy.reset()
         returns = np.zeros(cfg.envs)
         next_heartbeat = time.monotonic() + cfg.heartbeat_s
-        deadline = None if cfg.seconds is None else time.monotonic() + cfg.seconds
         while True:
             if stop.event.is_set():
                 reason = "signal"
+                break
+            if bus.stalled:
+                reason = "stalled"
                 break
             if steps_wanted is not None and steps >= steps_wanted:
                 break
@@ -224,8 +239,9 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
                     })
                 returns[done] = 0.0
                 episodes += len(done)
-            if batcher.full:
-                bus.submit(batcher.take())
+            if batcher.full and not bus.submit(batcher.take()):
+                reason = "signal" if stop.event.is_set() else "stalled" if bus.stalled else "done"
+                break  # flow control held the sim and the collector gave up (its rows got no seq)
             now = time.monotonic()
             if now >= next_heartbeat:
                 next_heartbeat = now + cfg.heartbeat_s
@@ -235,9 +251,13 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
                     "batches": bus.stats.batches, "episodes": episodes, "steps": steps,
                     "transitions_per_s": round(steps * cfg.envs / max(elapsed, 1e-9), 1), "queued": bus.queued,
                 })
-        if batcher.rows:
-            bus.submit(batcher.take())
+        if reason != "done" or (deadline is not None and time.monotonic() >= deadline):
+            bus.abandon_if_paused()  # a stop by signal / deadline does not wait for a recorder
+        if batcher.rows and not bus.submit(batcher.take()) and bus.stalled:
+            reason = "stalled"
         bus.flush()
+        if bus.stalled:
+            reason = "stalled"
         if bus.error is not None:
             raise RuntimeError(f"publishing failed: {bus.error}") from bus.error
     except BaseException as err:
@@ -258,15 +278,22 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
             bus.close()
             if acked:
                 spool.discard()  # everything 0..last_seq is confirmed: nothing to keep
-            else:
-                with contextlib.suppress(Exception):  # an error here must not hide the first one
-                    for seq, payload in bus.unconfirmed():
+            else:  # what only this collector holds first, then its events, then what a recorder has too
+                confirmed = bus.confirmed_seq
+                ring = bus.unconfirmed()
+                for seq, payload in ring:
+                    if seq > confirmed:
                         spool.add_batch(seq, payload)
-                    for payload in bus.lifecycle:
-                        spool.add_event(payload)
+                for payload in bus.lifecycle:
+                    spool.add_event(payload)
+                for seq, payload in ring:
+                    if seq <= confirmed:
+                        spool.add_batch(seq, payload)
             spooled = spool.close()
         session.close()
     stats = bus.stats
+    confirmed = bus.confirmed_seq
+    lost = sorted(seq for seq in set(spool.failed) if seq > confirmed)
     return {
         "collector": cfg.collector_id,
         "run_id": cfg.run_id,
@@ -282,7 +309,30 @@ def collect(cfg: CollectConfig, stop: StopFlag | None = None, policy: CollectorP
         "acked": acked,
         "spooled": spool.batches,
         "spool": [str(p) for p in spooled],
+        "spool_failed": _ranges(sorted(set(spool.failed))),
+        "spool_error": spool.error,
+        "lost": len(lost),
+        "lost_seqs": _ranges(lost),
+        "confirmed_seq": confirmed,
+        "unpublished_rows": stats.unpublished_rows,
+        "paused_s": round(stats.paused_s, 3),
     }
+
+
+def _ranges(seqs: list[int]) -> list[list[int]]:
+    """Sorted ints as inclusive ``[first, last]`` runs."""
+    out: list[list[int]] = []
+    for seq in seqs:
+        if out and seq == out[-1][1] + 1:
+            out[-1][1] = seq
+        else:
+            out.append([seq, seq])
+    return out
+
+
+def _ranges_text(ranges: list[list[int]], limit: int = 4) -> str:
+    text = ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:limit])
+    return text + (",..." if len(ranges) > limit else "")
 
 
 @entry_point("loco collect")
@@ -300,6 +350,15 @@ def finish(cfg: CollectConfig, summary: dict[str, Any]) -> int:
     print(json.dumps(summary), flush=True)
     if summary["reason"] == "error":
         return 1
+    if summary["spool_failed"]:
+        failed = sum(b - a + 1 for a, b in summary["spool_failed"])
+        lost = (f"{summary['lost']} of them (seq {_ranges_text(summary['lost_seqs'])}) no recorder confirmed: lost"
+                if summary["lost"] else "every one of them a recorder confirmed: nothing lost")
+        saved = f"; {summary['spooled']} spooled to {summary['spool'][0]}" if summary["spool"] else ""
+        print(f"loco collect: could not spool {failed} batch(es) of {cfg.collector_id} "
+              f"(seq {_ranges_text(summary['spool_failed'])}): {summary['spool_error']}; {lost}{saved}",
+              file=sys.stderr, flush=True)
+        return SPOOL_FAILED_EXIT
     if summary["spool"]:
         print(f"loco collect: no recorder confirmed {summary['spooled']} batch(es) of {cfg.collector_id}; spooled to "
               f"{summary['spool'][0]} (merge with `loco ingest {summary['spool'][0]} --run runs/{cfg.run_id}`)",

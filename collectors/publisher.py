@@ -63,6 +63,18 @@ class PublishConfig:
     """Heartbeat on the batch publisher; off by default: with multi-MB (fragmented) BLOCK batches it
     stalled whole links until their lease expired (measured: 1 in ~3 bench runs, 0 in 15 without).
     Batches still carry Zenoh sequence numbers; the recorder recovers with periodic queries."""
+    flow_control: bool = True
+    """Never run more than ``cache_depth`` batches ahead of what a recorder confirmed durable (its
+    ``have`` / final acks): before publishing a batch that would push an unconfirmed one out of the
+    replay ring, the publish thread waits, the queue fills and the sim pauses. A recorder that stops
+    writing (full disk) then stops the run instead of losing it; what is unconfirmed stays in the ring
+    (and at exit goes to the spool). ``--no-flow-control``: publish on, spooling what falls out of the
+    ring (the behaviour before flow control). Batches published with :meth:`CollectorBus.put_encoded`
+    (benchmarks, replays of a file) are not held back."""
+    stall_s: float = 30.0
+    """A collector paused by flow control this long without the recorder confirming anything more
+    stops (reason ``stalled``): the batches it simulated but could not publish get no seq
+    (``unpublished_rows`` in its summary), the unconfirmed ring goes to its spool."""
 
 
 @dataclass
@@ -73,6 +85,11 @@ class PublishStats:
     transitions: int = 0
     last_seq: int = -1
     dropped_rows: int = 0
+    unpublished_rows: int = 0
+    """Rows simulated but never published (no seq): held back by flow control when the collector stopped."""
+    paused_s: float = 0.0
+    """Time the publish thread waited for the recorder's confirmation (flow control)."""
+    pauses: int = 0
     encode_s: float = 0.0
     put_s: float = 0.0
 
@@ -164,6 +181,17 @@ class CollectorBus:
         """Called with ``(seq, payload)`` for a batch pushed out of the replay ring that no recorder has
         confirmed (the collector's spool keeps it)."""
         self._acked = threading.Event()
+        self._room = threading.Event()
+        self._count_lock = threading.Lock()
+        """Set when a confirmation arrives (or the collector gives up): wakes a paused publish thread."""
+        self._abandon = threading.Event()
+        self.stalled = False
+        """Flow control paused the collector for ``stall_s`` without a new confirmation: it gave up."""
+        self.paused = False
+        """The publish thread is waiting for the recorder's confirmation right now."""
+        self.cancel: Any = None
+        """Optional ``() -> bool``, asked while the sim waits for queue space: True gives up publishing
+        (SIGINT, the collector's deadline); see :meth:`abandon`."""
         self._ack_sub = session.declare_subscriber(ack_key(run_id, collector_id), self._on_ack)
         # batches (column dicts) and encoded events, in submission order: only the publish thread puts
         self._queue: queue.Queue[dict[str, np.ndarray] | bytes | None] = queue.Queue(maxsize=max(1, cfg.queue_size))
@@ -175,24 +203,83 @@ class CollectorBus:
         """Encoded start and stop events, for the spool."""
 
     # ------------------------------------------------------------------ batches
-    def submit(self, columns: dict[str, np.ndarray]) -> None:
-        """Queue one batch of columns for publishing (blocks while the queue is full).
+    def submit(self, columns: dict[str, np.ndarray]) -> bool:
+        """Queue one batch of columns for publishing (blocks while the queue is full: flow control
+        pauses the sim here). False when publishing was given up (:meth:`abandon`, a stall, or
+        :attr:`cancel` said so while waiting): the batch is not published and gets no seq.
 
         Raises:
             RuntimeError: the publish thread failed earlier (its error is chained).
         """
-        self._enqueue(columns)
+        ok = not self._abandon.is_set() and self._enqueue(columns)
+        if not ok:
+            self._count_unpublished(len(columns["env_id"]))
+        return ok
 
-    def _enqueue(self, item: dict[str, np.ndarray] | bytes) -> None:
+    def _count_unpublished(self, rows: int) -> None:
+        with self._count_lock:  # the sim thread and the publish thread both drop batches
+            self.stats.unpublished_rows += rows
+
+    def _enqueue(self, item: dict[str, np.ndarray] | bytes) -> bool:
         if self.error is not None:
             raise RuntimeError(f"publishing failed: {self.error}") from self.error
         while True:
             try:
                 self._queue.put(item, timeout=0.5)
-                return
+                return True
             except queue.Full:
                 if not self._thread.is_alive():
                     raise RuntimeError(f"publishing failed: {self.error}") from self.error
+                if self._abandon.is_set() or (self.cancel is not None and self.cancel()):
+                    self.abandon()  # the publish thread now drops queued batches: room for an event soon
+                    if isinstance(item, dict):
+                        return False
+
+    def abandon(self) -> None:
+        """Give up publishing further batches: a paused publish thread stops waiting, and every batch
+        still queued (and submitted from now on) is dropped unpublished (counted in
+        ``stats.unpublished_rows``; no seq is spent on it). Events still go out."""
+        self._abandon.set()
+        self._room.set()
+
+    def abandon_if_paused(self) -> bool:
+        """:meth:`abandon` if flow control holds the publish thread right now (a stop by signal or
+        deadline need not wait for a recorder that may never confirm); True if it did."""
+        if self.paused:
+            self.abandon()
+            return True
+        return False
+
+    def _wait_room(self, seq: int) -> bool:
+        """Flow control: wait until publishing ``seq`` pushes no unconfirmed batch out of the ring
+        (``seq - cache_depth <= confirmed_seq``). False when given up (:meth:`abandon`, or no new
+        confirmation for ``stall_s``: :attr:`stalled`)."""
+        if not self.cfg.flow_control:
+            return not self._abandon.is_set()
+        depth = max(1, self.cfg.cache_depth)
+        if seq - depth <= self.confirmed_seq and not self._abandon.is_set():
+            return True
+        started = last_progress = time.monotonic()
+        confirmed = self.confirmed_seq
+        self.paused = True
+        self.stats.pauses += 1
+        try:
+            while seq - depth > self.confirmed_seq:
+                if self._abandon.is_set():
+                    return False
+                now = time.monotonic()
+                if self.confirmed_seq != confirmed:
+                    confirmed, last_progress = self.confirmed_seq, now
+                elif now - last_progress >= self.cfg.stall_s:
+                    self.stalled = True
+                    self.abandon()
+                    return False
+                self._room.wait(0.05)
+                self._room.clear()
+            return not self._abandon.is_set()
+        finally:
+            self.paused = False
+            self.stats.paused_s += time.monotonic() - started
 
     @property
     def queued(self) -> int:
@@ -201,6 +288,9 @@ class CollectorBus:
 
     def _publish_one(self, columns: dict[str, np.ndarray]) -> None:
         seq = self.stats.last_seq + 1
+        if not self._wait_room(seq):
+            self._count_unpublished(len(columns["env_id"]))
+            return
         header = BatchHeader(
             run_id=self.run_id,
             collector_id=self.collector_id,
@@ -313,11 +403,17 @@ class CollectorBus:
                 return
 
     def flush(self, timeout_s: float = 60.0) -> None:
-        """Publish everything queued and stop the publish thread."""
+        """Publish everything queued and stop the publish thread (flow control may hold it up to
+        ``stall_s``, then what is queued is dropped unpublished)."""
         if self._thread.is_alive() and not self._flushing:
             self._flushing = True
-            self._queue.put(None)
-        self._thread.join(timeout_s)
+            while self._thread.is_alive():
+                try:
+                    self._queue.put(None, timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
+        self._thread.join(max(timeout_s, self.cfg.stall_s + 5.0) if self.cfg.flow_control else timeout_s)
 
     # ------------------------------------------------------------------ events
     def event(self, kind: str, data: dict[str, Any] | None = None) -> None:
@@ -346,6 +442,7 @@ class CollectorBus:
             message = json.loads(sample.payload.to_bytes())
             if isinstance(message, dict) and "have" in message:  # progress: the recorder holds 0..have
                 self.have_seq = max(self.have_seq, int(message["have"]))
+                self._room.set()
                 return
             last_seq = int(message["last_seq"])
         except (ValueError, KeyError, TypeError):
@@ -353,6 +450,7 @@ class CollectorBus:
         if self.acked_seq is None or last_seq > self.acked_seq:
             self.acked_seq = last_seq
         self._acked.set()
+        self._room.set()
 
     def wait_acked(self, timeout_s: float, cancel: threading.Event | None = None) -> bool:
         """After the stop event: wait until a recorder confirmed the stop and every batch up to
