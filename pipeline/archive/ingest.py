@@ -150,6 +150,7 @@ def _ingest(spools: tuple[Path, ...], run_dir: Path) -> dict[str, object]:
             writer.write_batch(owner, seq, data, now, now)
         writer.close()
     recorder = Recorder(RecordConfig(run_id=run_id, out=run_dir.parent), prog="loco ingest")
+    recorder.run_dir = run_dir  # the folder may be named otherwise than its run (a copy, a rename)
     recorder.restore()
     ingested = Counter(owner for owner, _, _ in new_batches)
     for owner, n in ingested.items():

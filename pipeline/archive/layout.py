@@ -45,6 +45,7 @@ __all__ = [
     "EVENT_ENCODING",
     "EVENT_SCHEMA_ENCODING",
     "QUARANTINE_ENCODING",
+    "RUN_CREATED_KEY",
     "RUN_METADATA",
     "TX_ENCODING",
     "TX_SCHEMA_ENCODING",
@@ -71,6 +72,9 @@ QUARANTINE_ENCODING = "loco.quarantine"
 RUN_METADATA = "loco.run"
 ATTACHMENT_MJCF = "go1.xml"
 ATTACHMENT_CHECKPOINT = "checkpoint_manifest.json"
+RUN_CREATED_KEY = "run_created_unix_ns"
+"""Key of the run's ``created_unix_ns`` beside the recorder's config in the ``loco.run`` metadata's
+``config`` (written since issue 23; ``loco reindex`` rebuilds a lost manifest's header from it)."""
 
 _SEGMENT_RE = re.compile(r"^(?P<run>.+)-(?P<index>[0-9]{4,})\.mcap$")
 _TOPIC_RE = re.compile(r"^loco/(?P<run>[^/]+)/(?:(?P<kind>tx|ev)/(?P<collector>[^/]+)|(?P<q>quarantine))$")

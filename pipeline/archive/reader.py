@@ -75,6 +75,10 @@ TRAIN, VAL, TEST = 0, 1, 2
 _SPLIT_NAMES = ("train", "val", "test")
 
 
+_WARNED: set[str] = set()
+"""Unreadable manifests already warned about in this process."""
+
+
 def open_run(path: Path | str, *, strict: bool = True, warn: bool = True) -> Run:
     """Open a run directory (``runs/<run_id>/``) or a single ``.mcap`` segment.
 
@@ -86,7 +90,7 @@ def open_run(path: Path | str, *, strict: bool = True, warn: bool = True) -> Run
     The manifest is derived data (``loco reindex`` rebuilds it from the segments): an unreadable
     ``manifest.json`` (cut short by a SIGKILL, damaged) does not make the run unreadable. The run is
     then read from its segments alone, :attr:`Run.manifest` is ``None``, :attr:`Run.manifest_problem`
-    says why, and (``warn``) one warning line goes to stderr.
+    says why, and (``warn``) one warning line goes to stderr (once per process).
     """
     path = Path(path)
     if not path.exists():
@@ -100,7 +104,8 @@ def open_run(path: Path | str, *, strict: bool = True, warn: bool = True) -> Run
                 manifest = RunManifest.from_json(manifest_path.read_text())
             except (SchemaError, OSError, UnicodeDecodeError) as exc:
                 problem = f"{manifest_path} is unreadable ({' '.join(str(exc).split())[:160]})"
-                if warn:
+                if warn and problem not in _WARNED:  # once per process and damage, however often it is opened
+                    _WARNED.add(problem)
                     print(f"warning: {problem}; reading the segments instead (rebuild it with "
                           f"`loco reindex {path}`)", file=sys.stderr, flush=True)
         found: dict[str, list[tuple[int, Path]]] = {}
@@ -277,6 +282,33 @@ class Run:
         """Metadata records (name -> key/value) of the first segment; the ``loco.run`` record has
         ``run_id``, ``segment_index``, ``created_unix_ns``, ``config`` (JSON) and ``writer`` (JSON)."""
         return {m.name: dict(m.metadata) for m in self._segment_records(self.segments[0], "metadata")}
+
+    def recorder_metadata(self) -> tuple[int | None, dict[str, Any] | None]:
+        """``(created_unix_ns, recorder config)`` from the first segment a recorder wrote (spools and
+        ``loco ingest`` write segments with other configs), or ``(None, None)``: what a lost manifest's
+        header is rebuilt from. ``created_unix_ns`` is the run's (stored beside the config since issue
+        23, :data:`~pipeline.archive.layout.RUN_CREATED_KEY`), for older segments the segment's own
+        creation (a few seconds after the run's)."""
+        import json
+
+        for segment in self.segments:
+            try:
+                records = self._segment_records(segment, "metadata")
+            except Exception:
+                continue
+            for record in records:
+                meta = dict(record.metadata)
+                if record.name != layout.RUN_METADATA:
+                    continue
+                try:
+                    config = json.loads(meta.get("config", "{}"))
+                    created = int(meta.get("created_unix_ns", "0"))
+                except ValueError:
+                    continue
+                if isinstance(config, dict) and "run_id" in config and "spool" not in config and "ingest" not in config:
+                    run_created = config.pop(layout.RUN_CREATED_KEY, None)
+                    return (run_created if isinstance(run_created, int) else created), config
+        return None, None
 
     def attachments(self, segment: Path | None = None) -> dict[str, bytes]:
         """Attachments (name -> bytes) of ``segment`` (default: the first)."""

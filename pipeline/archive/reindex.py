@@ -71,28 +71,6 @@ def _spool_files(paths: tuple[Path, ...]) -> list[Path]:
     return files
 
 
-def _first_recorded_metadata(run: Any) -> tuple[int | None, dict[str, Any] | None]:
-    """``(created_unix_ns, recorder config)`` from the first segment the recorder wrote (spools and
-    ingests write segments with another config), or ``(None, None)``."""
-    for segment in run.segments:
-        try:
-            records = run._segment_records(segment, "metadata")
-        except Exception:
-            continue
-        for record in records:
-            meta = dict(record.metadata)
-            if record.name != "loco.run":
-                continue
-            try:
-                config = json.loads(meta.get("config", "{}"))
-                created = int(meta.get("created_unix_ns", "0"))
-            except ValueError:
-                continue
-            if isinstance(config, dict) and "run_id" in config and "spool" not in config and "ingest" not in config:
-                return created, config
-    return None, None
-
-
 def rebuild(run_dir: Path | str, spools: tuple[Path, ...] | None = None) -> tuple[RunManifest, dict[str, Any]]:
     """The manifest rebuilt from ``run_dir``'s segments (and ``spools``; ``None``: :func:`spool_dirs`),
     and a report ``{"per_collector": {cid: {"in_spools": n, ...}}, "spools": n}``. Writes nothing."""
@@ -107,8 +85,9 @@ def rebuild(run_dir: Path | str, spools: tuple[Path, ...] | None = None) -> tupl
     except ArchiveError as err:
         raise UserError(str(err)) from None
     assert run.run_id is not None
-    created, recorder_config = _first_recorded_metadata(run)
+    created, recorder_config = run.recorder_metadata()
     recorder = Recorder(RecordConfig(run_id=run.run_id, out=run_dir.parent), prog="loco reindex")
+    recorder.run_dir = run_dir  # the folder may be named otherwise than its run (a copy, a rename)
     recorder.restore(run)
     if created:
         recorder.created_unix_ns = created

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.archive.errors import ArchiveWriteError
+from pipeline.archive.layout import RUN_CREATED_KEY
 from pipeline.bus import ack_key, collector_of, open_session, replay_key, tx_key
 from pipeline.cliutil import entry_point, parse, stop_on_signals
 from pipeline.errors import UserError
@@ -151,6 +152,10 @@ class Recorder:
         for report in run.reports.values():
             if report.error:
                 self._error(f"restored from damaged segment: {report.summary_line()}")
+        if old is None:  # no (readable) manifest: the run began when its first recorder said
+            created, _ = run.recorder_metadata()
+            if created:
+                self.created_unix_ns = created
         for state in self.collectors.values():  # gone until a liveliness token says otherwise
             state.durable_prefix = state.seen.prefix  # read back from disk
             if not state.stopped:
@@ -520,7 +525,9 @@ class Recorder:
                 rotate_bytes=int(cfg.segment_mb * 2**20), rotate_s=cfg.segment_s, flush_interval_s=cfg.flush_s,
                 attach_mjcf=cfg.attach_mjcf,
             ),
-            run_config=to_jsonable(asdict(cfg)),
+            # the recorder's config (the manifest's config.recorder) and when the run began: what
+            # `loco reindex` rebuilds a lost manifest's header from
+            run_config={**to_jsonable(asdict(cfg)), RUN_CREATED_KEY: self.created_unix_ns},
         )
         self.stage = WriteStage(writer, cfg.write_queue)
         items = self._items
