@@ -107,7 +107,7 @@ def test_full_disk_shared_by_recorder_and_spools_loses_at_most_the_cache_depth(
         lines = proc.stderr.strip().splitlines()
         if done["spool_failed"]:  # an error with its own exit status, one line naming the seqs
             assert codes[proc.name] == 4 and done["spool_error"], (codes, done)
-            assert len(lines) == 1 and lines[0].startswith(f"loco collect: could not spool "), proc.stderr
+            assert len(lines) == 1 and lines[0].startswith("loco collect: could not spool "), proc.stderr
             assert "No space left" in lines[0]
         else:
             assert codes[proc.name] == 3 and done["spooled"] > 0, (codes, done)
