@@ -43,7 +43,7 @@ def hosts(procs: Procs) -> Iterator[Hosts]:  # after procs: processes die before
 
 def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, seconds: float,
            history: int = 1024, stop: tuple[str, ...] = ("--until-collectors-stop", "2"), mode: str | None = None,
-           linger: float = 4.0) -> tuple:
+           linger: float = 4.0, collector_extra: tuple[str, ...] = ()) -> tuple:
     cfg = str(write_lease_config(tmp / "lease.json5", LEASE_MS))
     zc = ("--zenoh-config", cfg)
     mode = mode or MODE
@@ -62,7 +62,8 @@ def _start(procs: Procs, hosts: Hosts, tmp: Path, run: str, *, cache: int, secon
         start_in(procs, hosts.collectors, f"c{i}", "collect", "--run-id", run, "--collector-id", f"c{i}",
                  "--envs", "2", "--batch", "10", "--policy", "scripted", "--linger-s", str(linger), "--seed", str(i),
                  "--seconds", str(seconds), "--cache-depth", str(cache), *zc, "--mode", mode, *region["collectors"],
-                 "--connect", f"tcp/{r_col}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.collectors)}:0")
+                 "--connect", f"tcp/{r_col}:{PORT}", "--listen", f"tcp/{hosts.ip(hosts.collectors)}:0",
+                 *collector_extra)
         for i in range(2)
     ]
     return recorder, collectors, out / run
@@ -160,8 +161,11 @@ def test_three_second_link_cut_is_healed_with_zero_loss(procs: Procs, hosts: Hos
 
 @pytest.mark.timeout(120)
 def test_outage_longer_than_the_cache_is_reported_exactly(procs: Procs, hosts: Hosts, tmp_path: Path) -> None:
+    # without flow control (which would pause the collectors instead: nothing to report), so that
+    # the outage outruns the cache and its gaps are reported
     recorder, collectors, run_dir = _start(procs, hosts, tmp_path, "ns3", cache=4, seconds=8, history=4,
-                                           stop=("--seconds", "100", "--stop-grace-s", "2"))
+                                           stop=("--seconds", "100", "--stop-grace-s", "2"),
+                                           collector_extra=("--no-flow-control",))
     wait_for(lambda: _received(run_dir, 10), 40, "batches from both collectors")
     hosts.link(up=False)
     time.sleep(4.0)
