@@ -20,7 +20,8 @@ was rebuilt), ``git_rev`` (``"unknown"``). :func:`comparable` is the part a rebu
 exactly; ``tests/pipeline/test_reindex.py`` checks it against a recorder's own manifest.
 
 Holds the run's lock (:mod:`pipeline.runlock`): a live recorder refuses it (and vice versa).
-Exit code: 0 rebuilt, 2 bad input (no run there, another writer holds the lock).
+Exit code: 0 rebuilt, 2 bad input (no run there, no segment reads, another writer holds the lock);
+segments damaged in part are read as far as they read and named in the manifest's ``errors``.
 """
 
 from __future__ import annotations
@@ -88,7 +89,14 @@ def rebuild(run_dir: Path | str, spools: tuple[Path, ...] | None = None) -> tupl
     created, recorder_config = run.recorder_metadata()
     recorder = Recorder(RecordConfig(run_id=run.run_id, out=run_dir.parent), prog="loco reindex")
     recorder.run_dir = run_dir  # the folder may be named otherwise than its run (a copy, a rename)
+    recorder._last_report = float("inf")  # its stderr lines are this command's: one error below at most
     recorder.restore(run)
+    reports = [run.reports.get(s) for s in run.segments]
+    if not any(r is not None and r.messages for r in reports):  # nothing to derive a manifest from
+        first = next((r.error for r in reports if r is not None and r.error), "no message")
+        raise UserError(f"{run_dir}: no segment of run {run.run_id!r} reads ({first}); nothing written")
+    damaged = [f"{s.name}: {r.error}" for s, r in zip(run.segments, reports) if r is not None and r.error]
+    recorder.errors = []  # restore()'s notes (the unreadable manifest, damaged segments): said below instead
     if created:
         recorder.created_unix_ns = created
     # the spools: how far each collector published (their stop events), which missing seqs they hold
@@ -117,13 +125,13 @@ def rebuild(run_dir: Path | str, spools: tuple[Path, ...] | None = None) -> tupl
             if event.run_id == run.run_id and event.kind == "stop":
                 state = recorder._collector(event.collector_id)
                 state.announced_seq = max(state.announced_seq, int(event.data["last_seq"]))
-    reports = [run.reports.get(s) for s in run.segments]
     finished = all(r is not None and r.complete and not r.error for r in reports)
     manifest = recorder.manifest(finished=finished)
     config = dict(manifest.config)
     if recorder_config is not None:
         config["recorder"] = recorder_config
-    errors = (*manifest.errors, f"manifest rebuilt by `loco reindex` from {len(run.segments)} segment(s)"
+    errors = (*manifest.errors, *damaged,
+              f"manifest rebuilt by `loco reindex` from {len(run.segments)} segment(s)"
               + (f" and {len(files)} spool file(s)" if files else ""))
     manifest = dataclasses.replace(manifest, git_rev="unknown", config=config, errors=errors)
     per: dict[str, Any] = {}

@@ -69,7 +69,7 @@ UNKNOWN_FLAG = [pytest.param(name, id=f"{name}-unknown-flag") for name in COMMAN
 def test_unknown_flag_is_one_line_naming_it(name: str) -> None:
     required = {"bench": ["sim"], "info": ["x"], "recover": ["x"], "export": ["x"], "report": ["x"], "view": ["x"],
                 "ingest": ["x", "--run", "x"], "learn": ["x"], "eval-dynamics": ["x"], "replay": ["x"],
-                "convert-expert": ["x"]}
+                "convert-expert": ["x"], "reindex": ["x"]}
     args = [name, *required.get(name, []), "--no-such-flag", "1"]
     done = _run(args)
     lines = done.stderr.strip().splitlines()
@@ -123,6 +123,8 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     ("eval-dynamics-junk-run", ["eval-dynamics", "{root}/junk", "--checkpoints", "{root}/adir"], 2,
      None),
     ("ingest-random-spool", ["ingest", "{root}/random.mcap", "--run", "{good}"], 2, None),
+    ("reindex-junk-run", ["reindex", "{root}/junk"], 2, None),
+    ("reindex-missing", ["reindex", "{root}/nope"], 2, None),
     ("replay-random-mcap", ["replay", "{root}/random.mcap"], 2, None),
     ("replay-junk-run", ["replay", "{root}/junk"], 2, None),
     # a file where a directory is expected, and the reverse
