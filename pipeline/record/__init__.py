@@ -35,6 +35,11 @@ queryable, fills a gap below the highest ``seq`` already seen, or was created be
 subscribed, i.e. it came from the collector's cache as history), ``duplicates`` dropped, ``missing`` /
 ``gaps`` in ``0..last_seq``, ``quarantined`` payloads, ``transitions`` (rows), ``lost`` and ``stopped``.
 
+One writer: the recorder holds ``RUN/.lock`` (:mod:`pipeline.runlock`, ``flock``) from before its
+first write to its exit; a second recorder (or ``loco ingest`` / ``reindex``) on the folder is refused
+with one line naming the holder, exit 2. The manifest is derived data: an unreadable one is rebuilt
+from the segments (one stderr line), ``loco reindex`` does the same offline.
+
 Restart: a recorder started on a run directory that already holds segments reads them first (finished
 or not; an unfinished one is read up to its last complete chunk) to rebuild the accounting (a known
 collector counts as lost until its liveliness token appears, so a recorder started after the
