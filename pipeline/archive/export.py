@@ -1,6 +1,7 @@
-"""``loco export <run> [--format parquet|lerobot|foxglove] [--out DIR]``: a run as a partitioned Parquet
-dataset (this module), a LeRobot-style dataset (:mod:`pipeline.archive.lerobot`) or a Foxglove-ready
-MCAP (:mod:`pipeline.archive.foxglove`).
+"""``loco export <run> [--format parquet|lerobot|foxglove] [--out DIR] [--collectors C ...]``: a run as a
+partitioned Parquet dataset (this module), a LeRobot v3.0 dataset (:mod:`pipeline.archive.lerobot`) or a
+Foxglove MCAP that plays in sim time (:mod:`pipeline.archive.foxglove`). ``--collectors`` /
+``--exclude-collectors`` pick collectors as ``loco learn`` does (:mod:`pipeline.archive.select`).
 
 One row per transition: the batch fields (vector fields as fixed-size lists) plus ``seq``,
 ``policy_id`` and ``log_time_ns`` of the batch. Hive partitioning by ``collector_id`` and
@@ -23,19 +24,21 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
+import tyro
 from tqdm import tqdm
 from tyro.conf import Positional
 
 from pipeline.archive.errors import ArchiveError
 from pipeline.archive.mcapio import SegmentReader
 from pipeline.archive.reader import Run, open_run
+from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
 from pipeline.sim import go1_constants as go1
 from schemas import FIELD_NAMES, FIELDS_BY_NAME, BatchHeader
@@ -54,12 +57,22 @@ class ExportConfig:
     path: Positional[Path]
     """Run directory (runs/<run_id>) or .mcap file."""
     format: Literal["parquet", "lerobot", "foxglove"] = "parquet"
-    """``parquet``: hive-partitioned transitions; ``lerobot``: LeRobot-style dataset (Parquet per episode,
-    meta/info.json, stats.json); ``foxglove``: base pose, joints, contacts as Foxglove channels (MCAP)."""
+    """``parquet``: hive-partitioned transitions; ``lerobot``: LeRobot v3.0 dataset (chunked data/ and
+    meta/episodes/ Parquet, meta/info.json, stats.json, tasks.parquet); ``foxglove``: per-link frame
+    transforms, a scene of the Go1's geoms, joint states, contacts as Foxglove channels in sim time (MCAP)."""
     out: Path | None = None
     """Output (default: <run>/parquet, <run>/lerobot, <run>/foxglove/<run_id>.mcap)."""
+    select: Annotated[CollectorSelection, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectorSelection)
+    """Which collectors of the run to export (``--collectors`` / ``--exclude-collectors``), as ``loco learn``."""
     episode_bucket_size: int = 100
-    """Episodes per partition bucket: episode_bucket = episode_id // this."""
+    """Parquet: episodes per partition bucket: episode_bucket = episode_id // this."""
+    per_robot: bool = False
+    """Foxglove: one file per robot (``<run_id>.<collector>.env<k>.mcap`` in --out, a folder), each robot at
+    the origin, instead of one file with the robots on a grid."""
+    grid_spacing: float = 2.0
+    """Foxglove: distance (m) between neighbouring robots' origins in one file (said in the file's metadata)."""
+    data_file_mb: float = 100.0
+    """LeRobot: a data file is closed once it holds this many MiB (LeRobot's data_files_size_in_mb)."""
     overwrite: bool = False
     """Replace an existing, non-empty output directory."""
     lenient: bool = False
@@ -105,11 +118,12 @@ def _rows(header: BatchHeader, batch: pa.RecordBatch, log_time: int, bucket_size
 
 def export_parquet(
     path: Path | str, out: Path | str | None = None, *, episode_bucket_size: int = 100, overwrite: bool = False,
-    strict: bool = True, progress: bool = False,
+    strict: bool = True, progress: bool = False, collectors: tuple[str, ...] | None = None,
 ) -> dict[str, object]:
     """Write the run at ``path`` as a hive-partitioned Parquet dataset in ``out``.
 
-    Returns ``{"out", "rows", "batches", "files"}``. The dataset is written next to ``out`` and renamed
+    Returns ``{"out", "rows", "batches", "files"}``; ``collectors``: only these (default all). The
+    dataset is written next to ``out`` and renamed
     into place when complete, so a failed export leaves no partial dataset. Raises
     :class:`ArchiveError` for an existing output (unless ``overwrite``), an empty run, or batches whose
     column widths differ.
@@ -132,7 +146,7 @@ def export_parquet(
     bar = tqdm(total=total, unit="batch", desc="export", disable=None if progress else True)
 
     def batches() -> Iterator[pa.RecordBatch]:
-        for record in run.iter_batch_records():
+        for record in run.iter_batch_records(collectors):
             header = record.header
             rows = _rows(header, record.batch, record.log_time_ns, episode_bucket_size)
             if not schema_holder:
@@ -196,19 +210,23 @@ def export_parquet(
 def main(argv: list[str]) -> int:
     """``loco export``: prints one JSON line ``{"out", "rows", "batches", "files"}``."""
     cfg = parse(ExportConfig, argv, "loco export")
+    collectors = None
+    if not cfg.select.everything:
+        collectors = cfg.select.resolve(open_run(cfg.path, strict=not cfg.lenient).collectors)
     if cfg.format == "lerobot":
         from pipeline.archive.lerobot import export_lerobot
 
         result = export_lerobot(cfg.path, cfg.out, overwrite=cfg.overwrite, strict=not cfg.lenient,
-                                progress=cfg.progress)
+                                progress=cfg.progress, collectors=collectors, data_file_mb=cfg.data_file_mb)
     elif cfg.format == "foxglove":
         from pipeline.archive.foxglove import export_foxglove
 
-        result = export_foxglove(cfg.path, cfg.out, overwrite=cfg.overwrite, strict=not cfg.lenient)
+        result = export_foxglove(cfg.path, cfg.out, overwrite=cfg.overwrite, strict=not cfg.lenient,
+                                 collectors=collectors, per_robot=cfg.per_robot, grid_spacing=cfg.grid_spacing)
     else:
         result = export_parquet(
             cfg.path, cfg.out, episode_bucket_size=cfg.episode_bucket_size, overwrite=cfg.overwrite,
-            strict=not cfg.lenient, progress=cfg.progress,
+            strict=not cfg.lenient, progress=cfg.progress, collectors=collectors,
         )
     print(json.dumps(result, sort_keys=True))
     return 0
