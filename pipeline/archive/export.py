@@ -123,8 +123,8 @@ def export_parquet(
     """Write the run at ``path`` as a hive-partitioned Parquet dataset in ``out``.
 
     Returns ``{"out", "rows", "batches", "files"}``; ``collectors``: only these (default all). The
-    dataset is written next to ``out`` and renamed
-    into place when complete, so a failed export leaves no partial dataset. Raises
+    dataset is written next to ``out`` and renamed into place when complete, so a failed export leaves
+    no partial dataset. Raises
     :class:`ArchiveError` for an existing output (unless ``overwrite``), an empty run, or batches whose
     column widths differ.
     """
