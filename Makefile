@@ -5,7 +5,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench clean
+INTEROP_PY ?= python3.12
+INTEROP := .venv-interop
+
+.PHONY: demo test test-all lint bench clean interop-venv test-interop
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,5 +32,15 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/loco bench sim
 
+# LeRobot >= 0.5 needs Python >= 3.12 (and brings torch, several GB): its own venv, the pins of the
+# `interop` extra in pyproject.toml; tests/pipeline/test_lerobot_real.py runs it (skipped without it)
+interop-venv:
+	test -x $(INTEROP)/bin/python || $(INTEROP_PY) -m venv $(INTEROP)
+	$(INTEROP)/bin/pip install --quiet --upgrade pip
+	$(INTEROP)/bin/pip install --quiet 'lerobot[dataset]==0.7.1' 'lerobot-doctor==0.2.0'
+
+test-interop: $(STAMP) interop-venv
+	$(BIN)/python -m pytest tests/pipeline/test_lerobot_real.py tests/pipeline/test_interop.py -q
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(INTEROP) build *.egg-info
