@@ -4,7 +4,8 @@ LeRobot >= 0.5 needs Python >= 3.12 and brings torch with it, so it lives in a s
 interop-venv`` creates ``.venv-interop`` (LeRobot 0.7.1 and lerobot-doctor 0.2.0, as the ``interop``
 extra pins them), or point ``LOCO_INTEROP_PYTHON`` at a Python that has them. Without one, these tests
 are skipped with that command in the reason (``pytest -ra`` lists it). The export runs here, in loco's
-venv; ``tests/pipeline/lerobot_check.py`` runs there and reports what LeRobot sees.
+venv; ``tests/pipeline/lerobot_check.py`` runs there and reports what LeRobot sees. Marked slow (LeRobot's
+import alone takes tens of seconds): ``make test-interop`` runs them.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pipeline.archive.synthetic import write_synthetic_run
 
 ROOT = Path(__file__).resolve().parents[2]
 CHECK = Path(__file__).with_name("lerobot_check.py")
+pytestmark = pytest.mark.slow
 
 
 def _interop_python() -> Path:
@@ -45,7 +47,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict
     python = _interop_python()
     root = tmp_path_factory.mktemp("lerobot")
     write_synthetic_run(root / "run", "run", collectors=("c0", "c1"), batches=8, envs=2, steps=10, episode_len=30,
-                        skip={"c1": [3]})  # c1 lost a batch: the episode around it is split there
+                        skip={"c1": [4]})  # c1 lost a batch: the episode around it is split there
     result = export_lerobot(root / "run", root / "export")
     assert result["split_at_gaps"] >= 1
     cols = open_run(root / "run").read_columns(["collector_id", "episode_id", "step", "qpos", "action"])
