@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FOXGLOVE_TYPES", "json_schema", "main", "schema_dir"]
+__all__ = ["FOXGLOVE_TYPES", "is_repeated", "json_schema", "main", "schema_dir"]
 
 FOXGLOVE_TYPES: tuple[str, ...] = ("FrameTransforms", "PoseInFrame", "JointStates", "SceneUpdate")
 """The published types the export writes (``foxglove.<name>``)."""
@@ -53,6 +53,12 @@ def _scalar_name(field: Any) -> str:
     return names[field.type]
 
 
+def is_repeated(field: Any) -> bool:
+    """Whether a protobuf field descriptor is repeated (``is_repeated`` in protobuf >= 6, ``label`` before)."""
+    flag = getattr(field, "is_repeated", None)
+    return bool(flag) if flag is not None else field.label == field.LABEL_REPEATED
+
+
 def _message(descriptor: Any) -> dict[str, Any]:
     properties: dict[str, Any] = {}
     for field in descriptor.fields:
@@ -64,7 +70,7 @@ def _message(descriptor: Any) -> dict[str, Any]:
                     "oneOf": [{"title": v.name, "const": v.number} for v in field.enum_type.values]}
         else:
             item = dict(_SCALARS[_scalar_name(field)])
-        properties[field.name] = {"type": "array", "items": item} if field.is_repeated else item
+        properties[field.name] = {"type": "array", "items": item} if is_repeated(field) else item
     return {"title": descriptor.full_name, "type": "object", "properties": properties}
 
 

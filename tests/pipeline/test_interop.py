@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from pipeline.archive import export
 from pipeline.archive.foxglove import SCENE_SCHEMA, SCENE_TOPIC, SCHEMAS, RobotModel, export_foxglove, schema_text
-from pipeline.archive.foxglove_refresh import FOXGLOVE_TYPES, json_schema
+from pipeline.archive.foxglove_refresh import FOXGLOVE_TYPES, is_repeated, json_schema
 from pipeline.archive.lerobot import QUANTILES, export_lerobot
 from pipeline.archive.mcap_decoder import DecoderFactory
 from pipeline.archive.reader import open_run
@@ -34,7 +34,11 @@ from schemas.transition import BatchHeader, build_batch, encode
 
 PUBLISHED = Path(__file__).resolve().parents[1] / "data" / "foxglove"
 _TYPES = {"object": dict, "array": list, "string": str, "boolean": bool}
-pb = pytest.importorskip("foxglove_schemas_protobuf", reason="pip install -e '.[test]' (foxglove-schemas-protobuf)")
+
+
+def _need_published() -> None:
+    """Skip (visibly) where Foxglove's published package is not installed (it is in the test extra)."""
+    pytest.importorskip("foxglove_schemas_protobuf", reason="pip install -e '.[test]' (foxglove-schemas-protobuf)")
 
 
 def validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:
@@ -77,13 +81,14 @@ def to_published(value: dict[str, Any], message: Any, where: str = "$") -> None:
     for key, v in value.items():
         assert key in desc.fields_by_name, f"{where}: {desc.full_name} has no field {key!r}"
         field = desc.fields_by_name[key]
-        items = v if field.is_repeated else [v]
-        if field.is_repeated:
+        repeated = is_repeated(field)
+        items = v if repeated else [v]
+        if repeated:
             assert isinstance(v, list), f"{where}.{key}: not an array"
         for i, item in enumerate(items):
-            at = f"{where}.{key}[{i}]" if field.is_repeated else f"{where}.{key}"
+            at = f"{where}.{key}[{i}]" if repeated else f"{where}.{key}"
             if field.type == F.TYPE_MESSAGE:
-                sub = getattr(message, key).add() if field.is_repeated else getattr(message, key)
+                sub = getattr(message, key).add() if repeated else getattr(message, key)
                 if field.message_type.full_name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
                     assert isinstance(item, dict) and set(item) == {"sec", "nsec"}, f"{at}: not {{sec, nsec}}"
                     assert all(type(item[k]) is int for k in item) and 0 <= item["nsec"] < 10**9, f"{at}: {item}"
@@ -103,7 +108,7 @@ def to_published(value: dict[str, Any], message: Any, where: str = "$") -> None:
                 assert type(item) is str, f"{at}: {item!r} is not a string"
             else:
                 assert type(item) is int, f"{at}: {item!r} is not an integer"
-            if field.is_repeated:
+            if repeated:
                 getattr(message, key).append(item)
             else:
                 setattr(message, key, item)
@@ -115,6 +120,7 @@ def published_type(name: str) -> Any:
 
 
 def test_the_validators_can_fail() -> None:
+    _need_published()
     ft = json.loads((PUBLISHED / "FrameTransform.json").read_text())
     good = {"timestamp": {"sec": 1, "nsec": 2}, "parent_frame_id": "world", "child_frame_id": "a",
             "translation": {"x": 0.0, "y": 0, "z": 1.5}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1.0}}
@@ -142,6 +148,7 @@ def _shape(schema: dict[str, Any]) -> Any:
 
 
 def test_shipped_schema_copies_are_the_installed_published_ones() -> None:
+    _need_published()
     for name in FOXGLOVE_TYPES:  # python -m pipeline.archive.foxglove_refresh rewrites them
         assert json.loads(schema_text(f"foxglove.{name}")) == json_schema(name), name
     # and the derivation agrees with Foxglove's own JSON schemas (copied verbatim in tests/data/foxglove)
@@ -276,6 +283,7 @@ def test_foxglove_log_times_are_sim_time_in_file_order(fast_run: tuple[Path, dic
 
 
 def test_every_foxglove_message_is_a_published_type(fast_run: tuple[Path, dict[str, Any], Path, Any]) -> None:
+    _need_published()
     _, _, path, _ = fast_run
     seen: dict[str, int] = defaultdict(int)
     with open(path, "rb") as f:
