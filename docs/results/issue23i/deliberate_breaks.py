@@ -1,6 +1,13 @@
-"""Apply one deliberate break at a time, run the tests that should catch it, revert."""
-import subprocess, sys, os
-W = "/work/wt23i"
+"""Apply one deliberate break at a time, run the tests that should catch it, revert.
+
+Usage, from the repo root: python docs/results/issue23i/deliberate_breaks.py [INDEX ...] (output as in deliberate_breaks.log)
+"""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+W = str(Path(__file__).resolve().parents[3])
 T = "tests/pipeline/test_interop.py"
 BREAKS = [
     ("wall-clock stamps (old scheme: batch log time + row spacing)", "pipeline/archive/foxglove.py",
@@ -20,7 +27,8 @@ BREAKS = [
      "        rel_pos = xpos",
      [f"{T}::test_foxglove_poses_are_the_recorded_qpos_and_feet_touch_the_ground"], None),
     ("no grid offset", "pipeline/archive/foxglove.py",
-     "    return {r: (float((i % cols) * spacing), float((i // cols) * spacing)) for i, r in enumerate(sorted(robots))}",
+     "    return {r: (float((i % cols) * spacing), float((i // cols) * spacing))"
+     " for i, r in enumerate(sorted(robots))}",
      "    return {r: (0.0, 0.0) for i, r in enumerate(sorted(robots))}",
      [f"{T}::test_foxglove_poses_are_the_recorded_qpos_and_feet_touch_the_ground"], None),
     ("per-robot files ignore the collector filter", "pipeline/archive/foxglove.py",
@@ -45,18 +53,19 @@ only = sys.argv[1:]
 for i, (what, path, old, new, tests, extra) in enumerate(BREAKS):
     if only and str(i) not in only:
         continue
-    full = os.path.join(W, path)
-    src = open(full).read()
+    full = Path(W) / path
+    src = full.read_text()
     assert old in src, (what, old)
     broken = src.replace(old, new)
     if extra:
         assert extra[0] in broken
         broken = broken.replace(extra[0], extra[1])
-    open(full, "w").write(broken)
+    full.write_text(broken)
     try:
         r = subprocess.run([f"{W}/.venv/bin/python", "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests],
                            cwd=W, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": W})
-        lines = [l for l in r.stdout.splitlines() if l.startswith(("FAILED", "ERROR")) or " passed" in l or " failed" in l]
+        lines = [ln for ln in r.stdout.splitlines()
+                 if ln.startswith(("FAILED", "ERROR")) or " passed" in ln or " failed" in ln]
         print(f"[{i}] {what}: rc={r.returncode}", *lines[-4:], sep="\n    ", flush=True)
     finally:
-        open(full, "w").write(src)
+        full.write_text(src)
