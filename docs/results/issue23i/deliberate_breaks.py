@@ -1,6 +1,7 @@
 """Apply one deliberate break at a time, run the tests that should catch it, revert.
 
-Usage, from the repo root: python docs/results/issue23i/deliberate_breaks.py [INDEX ...] (output as in deliberate_breaks.log)
+Usage, from the repo root: python docs/results/issue23i/deliberate_breaks.py [INDEX ...]
+(its output: deliberate_breaks.log)
 """
 import os
 import subprocess
