@@ -260,34 +260,46 @@ def _robot_steps(robot: np.ndarray, seq: np.ndarray) -> np.ndarray:
 def _messages(robot_names: list[tuple[str, int]], model: RobotModel, cols: dict[str, np.ndarray], rows: np.ndarray,
               times: np.ndarray, offsets: dict[tuple[str, int], tuple[float, float]],
               ) -> Iterator[tuple[tuple[str, int], str, int, dict[str, Any]]]:
-    """``(robot, topic suffix, time ns, message)`` for ``rows`` (in time order), 4 messages a row."""
+    """``(robot, topic suffix, time ns, message)`` for ``rows`` (in time order), 4 messages a row.
+
+    Values are written to 8 decimals (1e-8 m, rad, N: below the float32 recording's own resolution for
+    anything larger than 0.1), which keeps the JSON short."""
     joints, feet = list(go1.JOINT_NAMES), list(go1.LEGS)
-    qpos = cols["qpos"][rows].astype(np.float64)
-    rel_pos, rel_quat = model.link_poses(qpos)
-    qvel, tau = cols["qvel"][rows].astype(float), cols["tau"][rows].astype(float)
-    force, contact = cols["foot_force"][rows].astype(float).reshape(-1, 4, 3), cols["foot_contact"][rows].astype(bool)
-    robot_of = cols["robot"][rows]
+    qpos64 = cols["qpos"][rows].astype(np.float64)
+    rel_pos, rel_quat = model.link_poses(qpos64)
+    rp, rq = np.round(rel_pos, 8).tolist(), np.round(rel_quat, 8).tolist()
+    qpos = np.round(qpos64, 8).tolist()
+    qvel = np.round(cols["qvel"][rows].astype(float), 8).tolist()
+    tau = np.round(cols["tau"][rows].astype(float), 8).tolist()
+    force = np.round(cols["foot_force"][rows].astype(float), 8).reshape(-1, 4, 3).tolist()
+    contact = cols["foot_contact"][rows].astype(bool).tolist()
+    robot_of, t_of = cols["robot"][rows].tolist(), times.tolist()
+    names = {r: (f"{r[0]}/env{r[1]}", [f"{r[0]}/env{r[1]}/{b}" for b in model.bodies]) for r in robot_names}
+    parents = model.parents
     for i in range(len(rows)):
-        robot = robot_names[int(robot_of[i])]
-        frame = f"{robot[0]}/env{robot[1]}"
-        t = int(times[i])
-        stamp = _time(t)
+        robot = robot_names[robot_of[i]]
+        frame, links = names[robot]
+        t = t_of[i]
+        stamp = {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
         ox, oy = offsets[robot]
         transforms = [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": frame,
                        "translation": {"x": ox, "y": oy, "z": 0.0},
                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
-        for b, name in enumerate(model.bodies):
-            parent = frame if model.parents[b] < 0 else f"{frame}/{model.bodies[model.parents[b]]}"
-            transforms.append({"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": f"{frame}/{name}",
-                               "translation": _vec(rel_pos[i, b]), "rotation": _quat(rel_quat[i, b])})
+        pi, qi = rp[i], rq[i]
+        for b, child in enumerate(links):
+            (x, y, z), (qw, qx, qy, qz) = pi[b], qi[b]
+            transforms.append({"timestamp": stamp, "parent_frame_id": frame if parents[b] < 0 else links[parents[b]],
+                               "child_frame_id": child, "translation": {"x": x, "y": y, "z": z},
+                               "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}})
         yield robot, "tf", t, {"transforms": transforms}
-        yield robot, "base_pose", t, {"timestamp": stamp, "frame_id": frame,
-                                      "pose": {"position": _vec(qpos[i, 0:3]), "orientation": _quat(qpos[i, 3:7])}}
-        q, v, e = qpos[i, 7:19].tolist(), qvel[i, 6:18].tolist(), tau[i].tolist()
+        q = qpos[i]
+        yield robot, "base_pose", t, {"timestamp": stamp, "frame_id": frame, "pose": {
+            "position": {"x": q[0], "y": q[1], "z": q[2]}, "orientation": {"x": q[4], "y": q[5], "z": q[6], "w": q[3]}}}
+        v, e = qvel[i], tau[i]
         yield robot, "joint_states", t, {"timestamp": stamp, "joints": [
-            {"name": joints[j], "position": q[j], "velocity": v[j], "effort": e[j]} for j in range(12)]}
-        yield robot, "contacts", t, {"timestamp": stamp, "name": feet, "contact": contact[i].tolist(),
-                                     "force": [{"x": f[0], "y": f[1], "z": f[2]} for f in force[i].tolist()]}
+            {"name": joints[j], "position": q[7 + j], "velocity": v[6 + j], "effort": e[j]} for j in range(12)]}
+        yield robot, "contacts", t, {"timestamp": stamp, "name": feet, "contact": contact[i],
+                                     "force": [{"x": f[0], "y": f[1], "z": f[2]} for f in force[i]]}
 
 
 def scene_update(model: RobotModel, robots: list[tuple[str, int]], t0: int) -> dict[str, Any]:

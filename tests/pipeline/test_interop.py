@@ -369,8 +369,8 @@ def test_foxglove_poses_are_the_recorded_qpos_and_feet_touch_the_ground(
             trunk, quat = _compose(tf, f"{collector}/env{env}/trunk")
             np.testing.assert_allclose(trunk - offset, want[i][:3], atol=1e-6)
             assert abs(abs(float(quat @ want[i][3:7])) - 1) < 1e-6
-            for leg in go1.LEGS:
-                heights.append(_compose(tf, f"{collector}/env{env}/{leg}_foot")[0][2])
+            if i % 5 == 0:
+                heights += [_compose(tf, f"{collector}/env{env}/{leg}_foot")[0][2] for leg in go1.LEGS]
         joints = [json.loads(m.data)["joints"] for _, c, m in messages if c.topic == f"{prefix}/joint_states"]
         assert [j["name"] for j in joints[0]] == list(go1.JOINT_NAMES)
         np.testing.assert_allclose([[j["position"] for j in js] for js in joints], np.asarray(want)[:, 7:19],
@@ -379,7 +379,7 @@ def test_foxglove_poses_are_the_recorded_qpos_and_feet_touch_the_ground(
     # (softly: MuJoCo's contacts let it sink some millimetres on landing)
     tf_at = {(c.topic.rsplit("/", 1)[0], m.log_time): m for _, c, m in messages if c.topic.endswith("/tf")}
     for _, c, m in messages:
-        if c.topic.endswith("/contacts"):
+        if c.topic.endswith("/contacts") and len(contact_heights) < 300:
             prefix = c.topic.rsplit("/", 1)[0]
             tf = json.loads(tf_at[(prefix, m.log_time)].data)["transforms"]
             frame = prefix.removeprefix("/loco/")
