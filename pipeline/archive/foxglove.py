@@ -406,8 +406,9 @@ def export_foxglove(path: Path | str, out: Path | str | None = None, *, overwrit
     robot_index = {r: i for i, r in enumerate(robot_names)}
     robot = np.array([robot_index[(c, e)] for c, e in zip(collector.tolist(), env.tolist())], np.int64)
     cols["robot"] = robot
-    # recording order within a batch is step order per robot; sort rows by robot, seq, then that order
-    order = np.lexsort((np.arange(n), cols["seq"], robot))
+    # a robot's rows in time order: by seq, then episode (ids grow over time), then step; a row equal to
+    # the previous one in all four is a second copy of a batch stored twice
+    order = np.lexsort((np.arange(n), cols["step"], cols["episode_id"], cols["seq"], robot))
     keep = np.r_[True, ~((robot[order][1:] == robot[order][:-1]) & (cols["seq"][order][1:] == cols["seq"][order][:-1])
                          & (cols["episode_id"][order][1:] == cols["episode_id"][order][:-1])
                          & (cols["step"][order][1:] == cols["step"][order][:-1]))]

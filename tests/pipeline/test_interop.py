@@ -506,3 +506,20 @@ def test_export_cli_formats_and_collectors(run_dir: Path, tmp_path: Path, capsys
     assert export.main([str(run_dir), "--collectors", "nope", "--out", str(tmp_path / "p3")]) == 2
     err = capsys.readouterr().err
     assert "no collector 'nope'" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "p3").exists()
+
+
+def test_foxglove_and_lerobot_keep_a_lost_batchs_gap_and_drop_a_duplicate(tmp_path: Path) -> None:
+    """A lost batch leaves its gap in the robot's sim time (never a jump back); a batch stored twice is
+    exported once (a second recorder, an ingest of what was already recorded)."""
+    written, writer = write_synthetic_run(tmp_path / "r", "r", collectors=("c0",), batches=4, envs=2, steps=5,
+                                          episode_len=100, skip={"c0": [1]}, close=False)
+    header, payload = written.batches["c0"][-1]
+    writer.write_batch("c0", header.seq, payload, 1_800_000_000_000_000_000, header.created_unix_ns)  # twice
+    writer.close()
+    result = export_foxglove(tmp_path / "r", tmp_path / "f.mcap")
+    assert result["duplicates_dropped"] == 2 * 5 and result["rows"] == 3 * 2 * 5
+    ts = [m.log_time for _, c, m in _file_order(tmp_path / "f.mcap") if c.topic == "/loco/c0/env0/tf"]
+    steps = np.diff(ts) // 20_000_000
+    assert steps.tolist() == [1] * 4 + [6] + [1] * 4 + [1] + [1] * 4  # seq 1's five steps missing, no repeat
+    lr = export_lerobot(tmp_path / "r", tmp_path / "lr")
+    assert lr["duplicates_dropped"] == 10 and lr["frames"] == 30 and lr["split_at_gaps"] == 2  # one per robot
