@@ -165,11 +165,11 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
         model_cfg: a config object, its JSON dict (as stored in a checkpoint; ``{}``: the class
             defaults), or ``None`` for the class defaults. What ``loco learn`` trains is
             ``build(variant, default_config(variant))``. The expert's is its actor spec dict
-            (``learners.ppo.checkpoint.spec_to_config``).
+            (``learners.ppo.actor_spec.spec_to_config``).
     """
     check(variant, STORE_VARIANTS)
     if variant == EXPERT:
-        from learners.ppo.checkpoint import build_actor
+        from learners.ppo.actor_spec import build_actor
 
         return build_actor(dict(model_cfg or {}))
     if model_cfg is None or (isinstance(model_cfg, dict) and not model_cfg):
