@@ -9,7 +9,8 @@ Names:
                        ``loco learn`` and evaluated by ``loco eval-dynamics``, not a planner model);
     dynamics variants  ``bnn`` (black-box delta MLP), ``bnn_si`` (black-box acceleration MLP through
                        the LNNs' semi-implicit Euler), ``lnn_fd`` (DeLaN, forward-dynamics loss,
-                       Cholesky solve), ``lnn_diag`` (same, eigendecomposition solve), ``lnn_id``
+                       Cholesky solve), ``lnn_diag`` (same, eigendecomposition solve), ``lnn_eig`` (same loss, the
+                       head outputs M's eigenbasis P (Householder) and eigenvalues), ``lnn_id``
                        (DeLaN, joint inverse + forward dynamics loss), ``lnn_com`` (reduced torso-CoM
                        LNN), ``lnn_contact`` (lnn_fd with a contact-structured F = sum J_foot^T lambda);
     heads              ``estimator``, ``actuator``, ``dreamer`` (π_θ, r_θ, V_θ);
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
 
     from learners.models.base import DynamicsModel
 
-DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "lnn_contact"]
+DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_com", "lnn_contact"]
 ObsVariant = Literal["bnn_obs"]
 HeadName = Literal["estimator", "actuator", "dreamer"]
 LearnVariant = Literal[DynamicsVariant, ObsVariant, HeadName]
@@ -53,9 +54,9 @@ EXPERT = "expert"
 """Store name of the PPO expert."""
 STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, EXPERT)
 """Everything the checkpoint store holds and :func:`build` rebuilds."""
-FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_contact")
+FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_contact")
 """Full-state forward models (open-loop rollout training applies to these)."""
-LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id", "lnn_contact")
+LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_contact")
 """Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
 GO1_ONLY: tuple[str, ...] = ("lnn_contact",)
 """Variants tied to the Go1 full state (n_q = 18, n_u = 12: they use the robot's foot kinematics)."""
@@ -152,6 +153,10 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
         return bnn.BNNSI(coerce_config(cfg, bnn.BNNConfig))
     if variant == "lnn_com" and cfg is None:
         return lnn.LNNCoM(lnn.LNNCoM.default_config())
+    if variant == "lnn_eig":  # M = S P Lambda P^T S from the head (learners/models/lagrangian_eig.py)
+        from learners.models.lagrangian_eig import LNNEig
+
+        return LNNEig(coerce_config(cfg, lnn.LNNConfig))
     cls = {"lnn_fd": lnn.LNNFD, "lnn_diag": lnn.LNNDiag, "lnn_id": lnn.LNNID, "lnn_com": lnn.LNNCoM,
            "lnn_contact": lnn.LNNContact}[variant]
     return cls(coerce_config(cfg, lnn.LNNConfig))
