@@ -170,10 +170,10 @@ class LNNEig(LNNFD):
         return torch.bmm(G * lam.unsqueeze(1), G.transpose(1, 2))
 
     def mass_matrix_dot(self, q: Tensor, qd: Tensor) -> Tensor:
-        """``Mdot = dM/dq . qd`` (forward-mode autodiff of :meth:`mass_matrix`; a diagnostic).
-        Shape (batch, n_q, n_q)."""
+        """``Mdot = dM/dq . qd`` (a Jacobian-vector product of :meth:`mass_matrix` by autograd; a
+        diagnostic). Shape (batch, n_q, n_q)."""
         with torch.enable_grad():
-            return torch.func.jvp(self.mass_matrix, (q,), (qd,))[1]
+            return torch.autograd.functional.jvp(self.mass_matrix, q, qd)[1]
 
     # ------------------------------------------------------------------ sweeps (differentiable, batch-first)
     @staticmethod
