@@ -318,10 +318,48 @@ class LNNEig(LNNFD):
     # ------------------------------------------------------------------ inference path (no autograd, batch-last)
     def _forward_dynamics_t(self, q: Tensor, qd: Tensor, u: Tensor, route: str) -> Tensor:
         """Inference-only :meth:`forward_dynamics`: ``qdd`` Shape (n_q, batch) (batch-last, in a work
-        buffer valid until the next call from this thread).
+        buffer valid until the next call from this thread)."""
+        n = self.n_q
+        A, tau, lam, bias = self._eig_terms_t(q, qd)
+        # rhs = B u + F - (c + g), then x = S^-1 P Lambda^-1 P^T S^-1 rhs
+        x = self._work("x", (n, q.shape[0]), q)
+        if self.force is not None:
+            torch.sub(self._external_force_t(q, qd, u).t(), bias, out=x)
+        else:
+            torch.neg(bias, out=x)
+        if self.cfg.actuated and self.n_u:
+            x[n - self.n_u :] += u.t()
+        return self._inverse_t(A, tau, lam, x)
+
+    def _inverse_t(self, A: Tensor, tau: Tensor, lam: Tensor, x: Tensor) -> Tensor:
+        """``M^-1 x = S^-1 P Lambda^-1 P^T S^-1 x`` in place, batch-last and without autograd: two
+        sweeps of rank-one updates on each reflection's active rows and one division.
+
+        Args:
+            A: Shape (n(n-1)/2, batch) reflection entries; tau: Shape (n-1, batch); lam: Shape (n, batch).
+            x: Shape (n_q, batch), overwritten with the result (returned).
+        """
+        n, off, s = self.n_q, self.hh_off, self.m_scale.unsqueeze(1)
+        x.div_(s)
+        for transpose in (True, False):
+            for i in (range(n - 1) if transpose else range(n - 2, -1, -1)):
+                ai = A[off[i] : off[i + 1]]
+                ta = (ai * x[i + 1 :]).sum(0).add_(x[i]).mul_(tau[i])
+                x[i].sub_(ta)
+                x[i + 1 :].addcmul_(ai, ta, value=-1.0)
+            if transpose:
+                x.div_(lam)
+        return x.div_(s)
+
+    def _eig_terms_t(self, q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Inference-only network outputs and ``c + g``, batch-last (results in work buffers).
 
         The trunk, its tangent and adjoint passes as the base class's ``_bias_force_t``; between them
         the reflections act on each one's active rows ``i..n-1`` only (``v_i[i] = 1`` implicit), in place.
+
+        Returns:
+            ``A`` Shape (n(n-1)/2, batch) reflection entries, ``tau`` Shape (n-1, batch), ``lambda``
+            Shape (n, batch), ``bias`` Shape (n, batch) = ``c + g = Mdot qd - d/dq (T - V)``.
         """
         n, nt, B = self.n_q, self.n_tril, q.shape[0]
         off = self.hh_off
@@ -407,24 +445,7 @@ class LNNEig(LNNFD):
             bias.index_add_(0, self.feat_idx, gq, alpha=-1.0)
         if self._grav:
             bias.add_(self.grav_prior.unsqueeze(1))
-        # rhs = B u + F - (c + g), then x = S^-1 P Lambda^-1 P^T S^-1 rhs
-        x = self._work("x", (n, B), q)
-        if self.force is not None:
-            torch.sub(self._external_force_t(q, qd, u).t(), bias, out=x)
-        else:
-            torch.neg(bias, out=x)
-        if self.cfg.actuated and self.n_u:
-            x[n - self.n_u :] += u.t()
-        x.div_(s)
-        for transpose in (True, False):
-            for i in (range(n - 1) if transpose else range(n - 2, -1, -1)):
-                ai = A[off[i] : off[i + 1]]
-                ta = (ai * x[i + 1 :]).sum(0).add_(x[i]).mul_(tau[i])
-                x[i].sub_(ta)
-                x[i + 1 :].addcmul_(ai, ta, value=-1.0)
-            if transpose:
-                x.div_(lam)
-        return x.div_(s)
+        return A, tau, lam, bias
 
     def extra_repr(self) -> str:
         return f"n_q={self.n_q}, n_u={self.n_u}, M=S P Lambda P^T S (Householder), dt={self.dt}"

@@ -139,13 +139,24 @@ def test_gradients_reach_every_head_row_and_f_theta():
     loss = model.loss(batch)
     loss.backward()
     n, nt = model.n_q, model.n_tril
-    gw = model.head.weight.grad
-    assert gw is not None and bool(torch.isfinite(gw).all())
-    assert float(gw[:n].abs().sum(1).min()) > 0  # every eigenvalue row
-    assert float(gw[n:nt].abs().sum(1).min()) > 0  # every reflection entry (P is learned)
-    assert float(gw[nt].abs().sum()) > 0  # V
+    gw, gb = model.head.weight.grad, model.head.bias.grad
+    assert gw is not None and gb is not None and bool(torch.isfinite(gw).all())
+    assert float(gw[:nt].abs().sum(1).min()) > 0 and float(gw[nt].abs().sum()) > 0  # every head row and V
     for p in (*model.trunk.parameters(), *model.force.parameters()):
         assert p.grad is not None and float(p.grad.abs().sum()) > 0
+    # the biases enter only through the primal values (lambda, the reflections): central differences
+    h = 1e-6
+    for k in (0, n - 1, n, n + 3, nt - 1):
+        with torch.no_grad():
+            b0 = float(model.head.bias[k])
+            model.head.bias[k] = b0 + h
+            lp = float(model.loss(batch))
+            model.head.bias[k] = b0 - h
+            lm = float(model.loss(batch))
+            model.head.bias[k] = b0
+        fd = (lp - lm) / (2 * h)
+        assert abs(float(gb[k]) - fd) <= 1e-6 * max(abs(fd), 1e-3), (k, float(gb[k]), fd)
+        assert abs(fd) > 1e-8
 
 
 def test_physical_init_is_the_prior_and_same_capacity_as_lnn_fd():
