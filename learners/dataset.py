@@ -402,10 +402,17 @@ class OfflineDataset:
         return stats
 
     def model_stats(self, variant: str) -> dict[str, Tensor]:
-        """``set_normalization`` input for a dynamics variant (CoM keys for ``lnn_com``)."""
+        """``set_normalization`` input for a dynamics variant (CoM keys for ``lnn_com``). A variant whose
+        network sees the action itself (``bnn_act``) gets the action's statistics as ``u_*``; the
+        PD-law variants keep the torque's (their networks see the law's torque)."""
         if variant == "lnn_com":
             return {k[4:]: v for k, v in self.stats.items() if k.startswith("com_")}
-        return {k: v for k, v in self.stats.items() if not k.startswith("com_")}
+        out = {k: v for k, v in self.stats.items() if not k.startswith("com_")}
+        from learners.registry import ACT_OVERRIDES, input_of
+
+        if input_of(variant) == "action" and ACT_OVERRIDES.get(variant, {}).get("actuator", "none") == "none":
+            out["u_mean"], out["u_std"] = self.stats["act_mean"], self.stats["act_std"]
+        return out
 
     # ------------------------------------------------------------------ buffers
     def replay_buffer(
@@ -494,10 +501,18 @@ def com_context(td: TensorDict) -> Tensor:
     return torch.cat([q[..., 6:], qd[..., 6:], td["torque"]], dim=-1)
 
 
+def input_column(variant: str) -> str:
+    """The data set column a full-state dynamics variant is fed as ``u``: ``"torque"`` or ``"action"``."""
+    from learners.registry import input_of
+
+    return "action" if input_of(variant) == "action" else "torque"
+
+
 def dynamics_batch(td: TensorDict, variant: str) -> DynamicsBatch:
     """A :class:`DynamicsBatch` for ``variant`` from rows of the data set (any batch shape -> flat).
 
-    Full-state variants: ``q, qd`` canonical (18), ``u`` = logged torques (12), ``qdd`` measured,
+    Full-state variants: ``q, qd`` canonical (18), ``u`` = what the variant is registered to take
+    (:func:`learners.registry.input_of`: the logged torques or the logged actions, 12), ``qdd`` measured,
     ``foot_force`` (12, heading frame) when the data set has it.
     ``lnn_com``: ``q, qd`` = CoM pose / twist (6 each), ``u`` = :func:`com_context` (36), no qdd.
     """
@@ -508,7 +523,7 @@ def dynamics_batch(td: TensorDict, variant: str) -> DynamicsBatch:
     q, qd = split_state(td["state"].float())
     qn, qdn = split_state(td["next", "state"].float())
     ff = td.get("foot_force", None)
-    return DynamicsBatch(q, qd, td["torque"].float(), qn, qdn, td["qdd"].float(),
+    return DynamicsBatch(q, qd, td[input_column(variant)].float(), qn, qdn, td["qdd"].float(),
                          None if ff is None else ff.float())
 
 
@@ -521,6 +536,7 @@ __all__ = [
     "columns_hash",
     "com_context",
     "dynamics_batch",
+    "input_column",
     "load_columns",
     "save_columns",
     "split_state",

@@ -41,7 +41,7 @@ from tyro.conf import Positional
 from learners import ddp
 from learners.dataset import DatasetConfig, OfflineDataset, archive_files, load_columns
 from learners.devices import check_device
-from learners.registry import LEARN_VARIANTS, LearnVariant
+from learners.registry import ABLATIONS, LEARN_VARIANTS, LearnVariant
 from learners.store import save_checkpoint
 from learners.train import TrainConfig, Trainer, make_task
 from pipeline.archive.select import CollectorSelection
@@ -341,7 +341,7 @@ def run(cfg: LearnConfig) -> list[Path]:
     if cfg.all == (cfg.variant is not None):
         raise UserError("give exactly one of --variant NAME or --all")
     variants = list(LEARN_VARIANTS) if cfg.all else [str(cfg.variant)]
-    bad = [v for v in variants if v not in LEARN_VARIANTS]
+    bad = [v for v in variants if v not in (*LEARN_VARIANTS, *ABLATIONS)]
     if bad:
         raise UserError(f"unknown variant {bad[0]!r}; choose one of {', '.join(LEARN_VARIANTS)}")
     if not Path(cfg.archive).exists():

@@ -28,18 +28,60 @@ if TYPE_CHECKING:
 
     from learners.models.base import DynamicsModel
 
-DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "lnn_contact"]
+DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_id", "lnn_com", "lnn_contact",
+                          "bnn_act", "bnn_si_act", "lnn_fd_act", "lnn_contact_act"]
+AblationVariant = Literal["lnn_fd_act1", "lnn_fd_act_pin"]
 ObsVariant = Literal["bnn_obs"]
 HeadName = Literal["estimator", "actuator", "dreamer"]
-LearnVariant = Literal[DynamicsVariant, ObsVariant, HeadName]
+LearnVariant = Literal[DynamicsVariant, AblationVariant, ObsVariant, HeadName]
 Baseline = Literal["expert", "policy", "oracle"]
 PlanVariant = Literal[DynamicsVariant, Baseline]
 
 DYNAMICS_VARIANTS: tuple[str, ...] = get_args(DynamicsVariant)
 """Learned dynamics models, in the order reports and tables list them."""
+ABLATIONS: tuple[str, ...] = get_args(AblationVariant)
+"""Study-only dynamics variants (``loco learn --variant`` / ``eval-dynamics`` / ``plan`` take them; ``--all``
+and the demo do not): ``lnn_fd_act1`` (``lnn_fd_act`` with one 20 ms sub-step), ``lnn_fd_act_pin``
+(``lnn_fd_act`` with the M-prior pin, ``mass_prior_weight`` 1)."""
+ALL_DYNAMICS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *ABLATIONS)
+"""Every registered dynamics variant (:func:`make_model` builds each)."""
+
+Input = Literal["torque", "action"]
+INPUTS: dict[str, Input] = {v: ("action" if v.endswith(("_act", "_act1", "_act_pin")) else "torque")
+                            for v in ALL_DYNAMICS}
+"""What each dynamics variant takes as ``u`` (a registered property; everything that feeds a model reads
+it through :func:`input_of`): ``"torque"``: the joint torque held over the step (the logged mean
+actuator torque in training and open-loop evaluation; the actuator's torque at the step's start state
+in the planner's world); ``"action"``: the policy action, which the model turns into torque itself
+(``bnn_act``: the MLP sees the action; the others: the simulator's PD law + the MJCF's passive joint
+forces at every integrator sub-step, ``LNNConfig.actuator == "pd"``). ``lnn_com`` takes its 36-wide CoM
+context (listed as ``"torque"``: the torque is part of it)."""
+ACT_OVERRIDES: dict[str, dict[str, Any]] = {
+    "bnn_act": {},
+    "bnn_si_act": {"actuator": "pd", "substeps": 4},
+    "lnn_fd_act": {"actuator": "pd", "substeps": 4},
+    "lnn_fd_act1": {"actuator": "pd", "substeps": 1},
+    "lnn_fd_act_pin": {"actuator": "pd", "substeps": 4, "mass_prior_weight": 1.0},
+    "lnn_contact_act": {"actuator": "pd", "substeps": 4},
+}
+"""Config fields each action-fed variant sets over its torque-fed base's default config."""
+BASE_OF: dict[str, str] = {"bnn_act": "bnn", "bnn_si_act": "bnn_si", "lnn_fd_act": "lnn_fd", "lnn_fd_act1": "lnn_fd",
+                           "lnn_fd_act_pin": "lnn_fd", "lnn_contact_act": "lnn_contact"}
+"""The torque-fed variant whose model class and loss each action-fed variant uses."""
+
+
+def input_of(variant: str) -> Input:
+    """What ``variant`` takes as ``u``: ``"torque"`` or ``"action"`` (see :data:`INPUTS`)."""
+    check(variant, ALL_DYNAMICS)
+    return INPUTS[variant]
+
+
+def base_of(variant: str) -> str:
+    """The model family of a dynamics variant (itself for the torque-fed ones, see :data:`BASE_OF`)."""
+    return BASE_OF.get(variant, variant)
 OBS_VARIANTS: tuple[str, ...] = get_args(ObsVariant)
 """Observation-space dynamics models (predict the next observation, not the state)."""
-EVAL_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS)
+EVAL_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS, *ABLATIONS)
 """Everything ``loco eval-dynamics`` compares."""
 HEADS: tuple[str, ...] = get_args(HeadName)
 """The estimator, actuator network and dreamer heads."""
@@ -51,13 +93,16 @@ PLAN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *BASELINES)
 """Every controller ``loco plan --variant`` runs."""
 EXPERT = "expert"
 """Store name of the PPO expert."""
-STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, EXPERT)
+STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, *ABLATIONS, EXPERT)
 """Everything the checkpoint store holds and :func:`build` rebuilds."""
-FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_contact")
+FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_contact", "bnn_act", "bnn_si_act",
+                                        "lnn_fd_act", "lnn_fd_act1", "lnn_fd_act_pin", "lnn_contact_act")
 """Full-state forward models (open-loop rollout training applies to these)."""
-LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id", "lnn_contact")
+LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_id", "lnn_contact", "lnn_fd_act", "lnn_fd_act1",
+                              "lnn_fd_act_pin", "lnn_contact_act")
 """Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
-GO1_ONLY: tuple[str, ...] = ("lnn_contact",)
+GO1_ONLY: tuple[str, ...] = ("lnn_contact", "bnn_si_act", "lnn_fd_act", "lnn_fd_act1", "lnn_fd_act_pin",
+                              "lnn_contact_act")
 """Variants tied to the Go1 full state (n_q = 18, n_u = 12: they use the robot's foot kinematics)."""
 
 
@@ -71,7 +116,8 @@ def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
 
 def config_class(variant: str) -> type:
     """The frozen dataclass config type of ``variant``."""
-    check(variant)
+    check(variant, STORE_VARIANTS)
+    variant = base_of(variant)
     if variant in ("bnn", "bnn_si"):
         from learners.models.bnn import BNNConfig
 
@@ -93,7 +139,9 @@ def config_class(variant: str) -> type:
 
 def default_config(variant: str, hidden: int = 256) -> Any:
     """The config ``loco learn`` trains for ``variant`` (Go1 sizes, two hidden layers of ``hidden``)."""
-    check(variant)
+    check(variant, STORE_VARIANTS)
+    if variant in ACT_OVERRIDES:
+        return dataclasses.replace(default_config(base_of(variant), hidden), **ACT_OVERRIDES[variant])
     h = (hidden, hidden)
     if variant in DYNAMICS_VARIANTS:
         from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
@@ -145,7 +193,15 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
     from learners.models import bnn, lnn
     from learners.models.base import coerce_config
 
-    check(variant, DYNAMICS_VARIANTS)
+    check(variant, ALL_DYNAMICS)
+    if variant in ACT_OVERRIDES:
+        if cfg is None:
+            cfg = default_config(variant)
+        want = ACT_OVERRIDES[variant].get("actuator", "none")
+        if getattr(cfg, "actuator", want if isinstance(cfg, dict) else None) != want and not (
+                isinstance(cfg, dict) and cfg.get("actuator", "none") == want):
+            raise ValueError(f"{variant} needs a config with actuator={want!r}")
+        variant = base_of(variant)
     if variant == "bnn":
         return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
     if variant == "bnn_si":
@@ -173,12 +229,12 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
 
         return build_actor(dict(model_cfg or {}))
     if model_cfg is None or (isinstance(model_cfg, dict) and not model_cfg):
-        cfg = None if variant in DYNAMICS_VARIANTS else config_class(variant)()
+        cfg = None if variant in ALL_DYNAMICS else config_class(variant)()
     elif isinstance(model_cfg, dict):
         cfg = config_from_dict(config_class(variant), model_cfg)
     else:
         cfg = model_cfg
-    if variant in DYNAMICS_VARIANTS:
+    if variant in ALL_DYNAMICS:
         return make_model(variant, cfg)
     if variant == "bnn_obs":
         from learners.models.bnn import ObsBNN
@@ -191,7 +247,16 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
 
 
 __all__ = [
+    "ABLATIONS",
+    "ACT_OVERRIDES",
+    "ALL_DYNAMICS",
     "BASELINES",
+    "BASE_OF",
+    "INPUTS",
+    "AblationVariant",
+    "Input",
+    "base_of",
+    "input_of",
     "DYNAMICS_VARIANTS",
     "EVAL_VARIANTS",
     "EXPERT",

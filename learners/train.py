@@ -28,7 +28,7 @@ from tensordict import TensorDict
 from torch import Tensor, nn
 
 from learners import ddp
-from learners.dataset import OfflineDataset, dynamics_batch, split_state
+from learners.dataset import OfflineDataset, dynamics_batch, input_column, split_state
 from learners.heads import (
     ActuatorConfig,
     ActuatorNet,
@@ -41,7 +41,7 @@ from learners.heads import (
     obs_context,
 )
 from learners.registry import (
-    DYNAMICS_VARIANTS,
+    ALL_DYNAMICS,
     FULL_STATE_FORWARD,
     LEARN_VARIANTS,
     config_to_dict,
@@ -109,12 +109,13 @@ class Task:
 
 
 class DynamicsTask(Task):
-    """A dynamics variant (``bnn``, ``lnn_fd``, ``lnn_diag``, ``lnn_id``, ``lnn_com``).
+    """A dynamics variant (``bnn``, ``lnn_fd``, ``lnn_diag``, ``lnn_id``, ``lnn_com``, the action-fed ones).
 
-    With ``rollout_horizon`` H > 1 (full-state forward models only) the training loss is the
+    Every batch feeds the model what the variant is registered to take (``learners.registry.input_of``:
+    the logged torque or the logged action, :func:`learners.dataset.dynamics_batch`). With ``rollout_horizon`` H > 1 (full-state forward models only) the training loss is the
     open-loop rollout loss on H-step windows (SliceSampler): from the true start state, feed the
     logged torques, and average ``mean(((q_k - q*_k)/std(dq))^2) + mean(((qd_k - qd*_k)/std(dqd))^2)``
-    over k = 1..H, all in the heading frame of the window start. Validation stays one-step.
+    over k = 1..H, all in the heading frame of the window start (feeding the registered input). Validation stays one-step.
     """
 
     def __init__(self, variant: str, ds: OfflineDataset, model_cfg: Any = None, hidden: int = 256,
@@ -135,7 +136,7 @@ class DynamicsTask(Task):
         w = td.reshape(-1, self.horizon)
         ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).float()
         q, qd = start_frame_torch(*split_state(ws))
-        pq, pqd = model.rollout(q[:, 0], qd[:, 0], w["torque"].float())
+        pq, pqd = model.rollout(q[:, 0], qd[:, 0], w[input_column(self.variant)].float())
         dq, dqd = self.stats["dq_std"].to(q.device), self.stats["dqd_std"].to(q.device)
         return ((pq - q[:, 1:]) / dq).square().mean() + ((pqd - qd[:, 1:]) / dqd).square().mean()
 
@@ -360,7 +361,7 @@ def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horiz
     """The task for a variant name (dynamics variants and heads); ``rollout_horizon`` > 1 trains a
     forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`); ``clone_collectors``
     limits the dreamer's cloned policy to those collectors' rows (:class:`DreamerTask`)."""
-    if variant in DYNAMICS_VARIANTS:
+    if variant in ALL_DYNAMICS:
         return DynamicsTask(variant, ds, hidden=hidden, rollout_horizon=rollout_horizon)
     if variant == "bnn_obs":
         if rollout_horizon > 1:

@@ -29,6 +29,12 @@ class BNNConfig:
         q_feature_index: indices of q fed to the network (``None`` = all); the output always
             covers all n_q coordinates.
         dt: control period (informational: the network predicts one period's delta).
+        substeps: ``bnn_si`` only: semi-implicit Euler sub-steps per control period (``dt / substeps``
+            each, the acceleration re-evaluated at each).
+        actuator: ``bnn_si`` only: ``"none"`` (default): u is the joint torque, held; ``"pd"``: u is the
+            action, turned into the known joint torque (simulator PD law + MJCF passive forces,
+            :class:`~learners.models.actuator_law.PDActuatorLaw`) at every sub-step's state, which the
+            network then sees as its u (as ``LNNConfig.actuator``).
     """
 
     n_q: int = 18
@@ -37,10 +43,18 @@ class BNNConfig:
     activation: str = "tanh"
     q_feature_index: tuple[int, ...] | None = None
     dt: float = 0.02
+    substeps: int = 1
+    actuator: str = "none"
 
     def __post_init__(self) -> None:
         if self.n_q < 1 or self.n_u < 0:
             raise ValueError(f"need n_q >= 1 and n_u >= 0, got n_q={self.n_q}, n_u={self.n_u}")
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
+        if self.actuator not in ("none", "pd"):
+            raise ValueError(f"actuator must be 'none' or 'pd', got {self.actuator!r}")
+        if self.actuator == "pd" and (self.n_q != 18 or self.n_u != 12):
+            raise ValueError("actuator='pd' needs the Go1 full state (n_q=18, n_u=12)")
         check_activation(self.activation)
         if self.q_feature_index is not None:
             idx = tuple(self.q_feature_index)
@@ -70,6 +84,8 @@ class BNN(DynamicsModel):
 
     def __init__(self, cfg: BNNConfig) -> None:
         super().__init__()
+        if cfg.substeps != 1 or cfg.actuator != "none":
+            raise ValueError("the delta BNN predicts one control step from its input: substeps 1, actuator 'none'")
         n, idx = self._set_sizes(cfg)
         d_in = len(idx) + n + cfg.n_u
         # normalisation (folded into the first/last layer): input over the concatenated
@@ -134,15 +150,28 @@ class BNNSI(BNN):
         self.net = MLP(len(idx) + n + cfg.n_u, cfg.hidden, n, cfg.activation, in_norm=True, out_norm=True)
         self.register_buffer("q_scale", torch.ones(n))
         self.register_buffer("qd_scale", torch.ones(n))
+        self.law: torch.nn.Module | None = None
+        if cfg.actuator == "pd":
+            from learners.models.actuator_law import PDActuatorLaw
+
+            self.law = PDActuatorLaw(passive=True)
 
     def forward(self, q: Tensor, qd: Tensor, u: Tensor) -> Tensor:  # type: ignore[override]
         """Predicted ``qdd`` Shape (batch, n_q)."""
         return self.net(self._inputs(q, qd, u))
 
     def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
-        """Semi-implicit Euler with the predicted acceleration. Shapes (batch, n_q)."""
-        qd_next = qd + self(q, qd, u) * self.dt
-        return q + qd_next * self.dt, qd_next
+        """Semi-implicit Euler with the predicted acceleration, ``cfg.substeps`` sub-steps (with
+        ``cfg.actuator == "pd"`` u Shape (batch, 12) is the action and the network sees the known torque
+        at each sub-step's state). Shapes (batch, n_q)."""
+        h = self.dt / self.cfg.substeps
+        action = u
+        for _ in range(self.cfg.substeps):
+            if self.law is not None:
+                u = self.law(action, q[:, 6:], qd[:, 6:])
+            qd = qd + self(q, qd, u) * h
+            q = q + qd * h
+        return q, qd
 
     def loss(self, batch: DynamicsBatch) -> Tensor:
         """``mean(((q' - q_next)/std(dq))^2) + mean(((qd' - qd_next)/std(dqd))^2)`` (dimensionless)."""

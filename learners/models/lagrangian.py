@@ -127,6 +127,12 @@ class LNNConfig:
         substeps: semi-implicit Euler sub-steps per control period in :meth:`LagrangianDynamics.step`
             (``dt / substeps`` each, ``u`` held): 1 (default) = one 20 ms step; more re-evaluates
             ``M, c, g, F`` along the step, at that many times the cost.
+        actuator: what ``u`` is: ``"none"`` (default): the joint torque, held over the control step;
+            ``"pd"``: the policy's action (n_u = 12, Go1 only), turned into the known joint torque by the
+            simulator's PD law plus the MJCF's passive joint forces
+            (:class:`~learners.models.actuator_law.PDActuatorLaw`) at the start of *every* sub-step, so the
+            torque follows the predicted joint state within the step; ``F_theta`` then sees that torque
+            as its ``u`` input (normalised with the logged torque's statistics).
     """
 
     n_q: int = 18
@@ -153,6 +159,7 @@ class LNNConfig:
     id_weight: float = 0.1
     contact_force_weight: float = 0.0
     substeps: int = 1
+    actuator: Literal["none", "pd"] = "none"
 
     def resolved_mass_prior(self) -> str:
         """``"go1"`` or ``"none"`` (``"auto"`` resolved by shape, see :attr:`mass_prior`)."""
@@ -187,6 +194,10 @@ class LNNConfig:
             raise ValueError("dt must be > 0")
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
+        if self.actuator not in ("none", "pd"):
+            raise ValueError(f"actuator must be 'none' or 'pd', got {self.actuator!r}")
+        if self.actuator == "pd" and (self.n_u != 12 or not self.actuated or self.n_q != 18):
+            raise ValueError("actuator='pd' needs the Go1 full state (n_q=18, n_u=12, actuated)")
         if self.mass_prior not in ("auto", "none", "go1"):
             raise ValueError(f"mass_prior must be 'auto', 'none' or 'go1', got {self.mass_prior!r}")
         if self.mass_prior == "go1" and self.n_q not in (6, 18):
@@ -346,6 +357,11 @@ class LagrangianDynamics(DynamicsModel):
         # F = f @ force_map^T: M0 diag(std(dqd)/dt) in "accel" units (std set by set_normalization)
         self._force_mapped = cfg.use_force and cfg.force_units == "accel"
         self.register_buffer("force_map", self.mass_prior.clone())
+        self.law: nn.Module | None = None
+        if cfg.actuator == "pd":
+            from learners.models.actuator_law import PDActuatorLaw
+
+            self.law = PDActuatorLaw(passive=True)
 
     def _init_head_from_prior(self, M0: Tensor) -> None:
         """Zero head weights and biases such that ``M(q) = M0`` at every q, ``V = 0`` (+ prior)."""
@@ -882,10 +898,15 @@ class LagrangianDynamics(DynamicsModel):
 
     def step(self, q: Tensor, qd: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """Semi-implicit Euler: ``qd' = qd + qdd*h``, ``q' = q + qd'*h`` with ``h = dt / cfg.substeps``,
-        repeated ``cfg.substeps`` times with ``u`` held. Shapes (batch, n_q)."""
+        repeated ``cfg.substeps`` times with ``u`` held. With ``cfg.actuator == "pd"`` u is the action
+        Shape (batch, 12) and the joint torque is re-evaluated from it at every sub-step's state
+        (:meth:`known_torque`). Shapes (batch, n_q)."""
         n = self.cfg.substeps
         h = self.dt / n
+        action = u
         for _ in range(n):
+            if self.law is not None:
+                u = self.known_torque(q, qd, action)
             if self._inference_path(q):  # straight from the work buffer (forward_dynamics copies)
                 qdd = self._forward_dynamics_t(q, qd, u, self.cfg.solve)
             else:
@@ -893,6 +914,13 @@ class LagrangianDynamics(DynamicsModel):
             qd = qd + qdd * h
             q = q + qd * h
         return q, qd
+
+    def known_torque(self, q: Tensor, qd: Tensor, action: Tensor) -> Tensor:
+        """The known joint torque of ``action`` Shape (batch, 12) at (q, qd) Shape (batch, 18): the PD
+        actuator plus the MJCF's passive forces (``cfg.actuator == "pd"`` only). Shape (batch, 12)."""
+        if self.law is None:
+            raise ValueError("known_torque needs cfg.actuator == 'pd'")
+        return self.law(action, q[:, 6:], qd[:, 6:])
 
     # ------------------------------------------------------------------ losses
     def fd_loss(self, batch: DynamicsBatch) -> Tensor:
