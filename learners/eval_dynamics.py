@@ -50,8 +50,21 @@ import tyro
 from tqdm import tqdm
 from tyro.conf import Positional
 
-from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
+from learners.dataset import DatasetConfig, OfflineDataset, dynamics_batch, split_state
 from learners.devices import check_device
+from learners.kstep import (  # re-exported: the k-step evaluation lives in learners.kstep
+    BASE_POS_CAP,  # noqa: F401
+    DRIVES,  # noqa: F401
+    STATE_ERR_CAP,  # noqa: F401
+    ObsScales,
+    _obs_kstep,  # noqa: F401
+    _obs_rollout,  # noqa: F401
+    _safe_rollout,  # noqa: F401
+    kstep_errors,
+    obs_scales,
+    state_scales,
+    true_windows,
+)
 from learners.registry import EVAL_VARIANTS as VARIANTS
 from learners.registry import LNN_FULL, OBS_VARIANTS
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
@@ -59,7 +72,6 @@ from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.runfolder import rewrite_deprecated, sub
-from pipeline.sim.frames import window_to_start_frame, wrap_angle
 from schemas.manifest import CheckpointManifest
 
 
@@ -146,186 +158,6 @@ def main_checkpoints(found: list[Found], seeds: tuple[int, ...] | None) -> dict[
         if key not in best or f.version > best[key].version:
             best[key] = f
     return best
-
-
-# ----------------------------------------------------------------------------- k-step
-
-
-def _safe_rollout(model: Any, q0: torch.Tensor, qd0: torch.Tensor,
-                  u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``model.rollout`` that turns failures / blow-ups into NaN rows. u (B, H, n_u) -> (B, H, n_q) x2."""
-    B, H = u.shape[:2]
-    qs = q0.new_full((B, H, q0.shape[1]), float("nan"))
-    qds = qs.clone()
-    q, qd = q0, qd0
-    alive = torch.ones(B, dtype=torch.bool)
-    for t in range(H):
-        if not alive.any():
-            break
-        idx = torch.nonzero(alive).squeeze(1)
-        try:
-            qn, qdn = model.step(q[idx], qd[idx], u[idx, t])
-        except RuntimeError:  # e.g. a failed Cholesky on a non-finite M
-            break
-        ok = torch.isfinite(qn).all(1) & torch.isfinite(qdn).all(1)
-        ok &= (qn.abs().amax(1) < 1e3) & (qdn.abs().amax(1) < 1e3)
-        keep = idx[ok]
-        qs[keep, t], qds[keep, t] = qn[ok], qdn[ok]
-        alive[idx[~ok]] = False
-        q, qd = q.clone(), qd.clone()
-        q[keep], qd[keep] = qn[ok], qdn[ok]
-    return qs, qds
-
-
-def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str, torch.Tensor]:
-    """Test windows in the heading frame of their first state.
-
-    Returns dict with ``q, qd`` Shape (W, horizon+1, 18) (index 0 = start state), ``u`` (W, horizon, 12),
-    ``com`` (W, horizon+1, 12), ``context`` (W, horizon, 36), the logged observations ``obs``
-    (W, horizon+1, n_obs) (body-frame quantities: no frame change) and actions ``action`` (W, horizon, 12).
-    """
-    w = ds.windows("test", horizon, stride=max(1, horizon // 2), max_windows=max_windows)
-    ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).double()
-    qw, qdw = split_state(ws)
-    q, qd = window_to_start_frame(qw, qdw)
-    from pipeline.sim.frames import com_canonical
-
-    com = torch.as_tensor(com_canonical(q.numpy(), qd.numpy()))
-    obs = torch.cat([w["observation"][:, :1], w["next", "observation"]], dim=1).double()
-    return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double(),
-            "obs": obs, "action": w["action"].double()}
-
-
-@dataclass(frozen=True)
-class ObsScales:
-    """How ``obs_err`` is measured: the dynamic observation columns and their training-split scales."""
-
-    layout: Any
-    """The :class:`learners.obs_space.ObsLayout` of the archive."""
-    obs_std: torch.Tensor
-    """Shape (D,): std of each dynamic column over the training split (the k-step ``obs_err`` unit)."""
-    dobs_std: torch.Tensor
-    """Shape (D,): std of each dynamic column's one-step change (the one-step ``obs`` error unit)."""
-
-
-def obs_scales(ds: OfflineDataset) -> ObsScales:
-    """The archive's observation layout (checked against the logged states) and the scales of its
-    dynamic columns on the training split."""
-    from learners.models.base import _std_floor
-    from learners.obs_space import infer_layout
-
-    tr = ds.split("train")
-    lay = infer_layout(tr["observation"][:4096], tr["state"][:4096])
-    idx = list(lay.dynamic)
-    o, on = tr["observation"].double()[:, idx], tr["next", "observation"].double()[:, idx]
-    return ObsScales(lay, _std_floor(o.std(0)), _std_floor((on - o).std(0)))
-
-
-def _obs_rollout(model: Any, obs: torch.Tensor, action: torch.Tensor, exo: tuple[int, ...]) -> torch.Tensor:
-    """``bnn_obs`` open loop from ``obs[:, 0]`` with the logged actions; the exogenous columns (command,
-    gait clock) are fed from the log after every step. A row that turns non-finite or > 1e3 is NaN
-    from then on. obs (W, H+1, n_obs), action (W, H, 12) -> (W, H, n_obs)."""
-    W, H = action.shape[:2]
-    out = obs.new_full((W, H, obs.shape[2]), float("nan"))
-    o = obs[:, 0]
-    alive = torch.ones(W, dtype=torch.bool)
-    cols = list(exo)
-    for t in range(H):
-        o = model(o, action[:, t]).clone()
-        o[:, cols] = obs[:, t + 1, cols]
-        alive &= torch.isfinite(o).all(1) & (o.abs().amax(1) < 1e3)
-        out[alive, t] = o[alive]
-        o = torch.where(alive.unsqueeze(1), o, obs[:, t + 1])  # dead rows: keep the arithmetic finite
-    return out
-
-
-def state_scales(ds: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-coordinate scales of ``state_err``: the training split's state stds; x, y and yaw are 0 at
-    every canonical start state, so they use 10 x their one-step delta std (the spread of a 10-step
-    displacement). Shapes (18,), (18,)."""
-    q_std = ds.stats["q_std"].clone()
-    idx = [0, 1, 5]
-    q_std[idx] = ds.stats["dq_std"][idx] * 10
-    return q_std, ds.stats["qd_std"].clone()
-
-
-def kstep_errors(model: Any, variant: str, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
-                 q_std: torch.Tensor, qd_std: torch.Tensor, obs: ObsScales | None = None) -> list[dict[str, float]]:
-    """Errors at each k in ``horizons`` (rows with k, base_pos_err, base_rot_err, joint_rmse, state_err,
-    diverged, and with ``obs`` also ``obs_err``: the RMS over the dynamic observation columns of
-    ``(pred - logged) / obs_std``, state models through :func:`learners.obs_space.obs_from_state`).
-    ``bnn_obs`` has only ``joint_rmse`` (its joint columns are the joint angles minus nominal) and
-    ``obs_err``."""
-    model = model.double()
-    if variant in OBS_VARIANTS:
-        return _obs_kstep(model, win, horizons, obs)
-    with torch.no_grad():
-        if variant == "lnn_com":
-            x = win["com"]
-            pq, pqd = _safe_rollout(model, x[:, 0, :6], x[:, 0, 6:], win["context"])
-            tq, tqd = x[:, 1:, :6], x[:, 1:, 6:]
-        else:
-            pq, pqd = _safe_rollout(model, win["q"][:, 0], win["qd"][:, 0], win["u"])
-            tq, tqd = win["q"][:, 1:], win["qd"][:, 1:]
-    rows = []
-    for k in horizons:
-        if k > pq.shape[1]:
-            continue
-        a, b, ad, bd = pq[:, k - 1], tq[:, k - 1], pqd[:, k - 1], tqd[:, k - 1]
-        ok = torch.isfinite(a).all(1) & torch.isfinite(ad).all(1)
-        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok))}
-        if ok.any():
-            a, b, ad, bd = a[ok], b[ok], ad[ok], bd[ok]
-            row["base_pos_err"] = float((a[:, :3] - b[:, :3]).norm(dim=1).mean())
-            rot = torch.as_tensor(wrap_angle((a[:, 3:6] - b[:, 3:6]).numpy()))
-            row["base_rot_err"] = float(rot.norm(dim=1).mean())
-            if variant == "lnn_com":
-                row["joint_rmse"] = row["state_err"] = float("nan")
-            else:
-                row["joint_rmse"] = float((a[:, 6:] - b[:, 6:]).square().mean().sqrt())
-                dq = a - b
-                dq[:, 5] = torch.as_tensor(wrap_angle(dq[:, 5].numpy()))
-                z = torch.cat([dq / q_std.double(), (ad - bd) / qd_std.double()], 1)
-                row["state_err"] = float(z.square().mean().sqrt())
-            if obs is not None:
-                row["obs_err"] = float("nan")
-                if variant != "lnn_com":
-                    from learners.obs_space import obs_from_state
-
-                    true_o = win["obs"][:, k][ok][:, list(obs.layout.dynamic)]
-                    z = (obs_from_state(a, ad, obs.layout) - true_o) / obs.obs_std
-                    row["obs_err"] = float(z.square().mean().sqrt())
-        else:
-            row.update(base_pos_err=float("nan"), base_rot_err=float("nan"), joint_rmse=float("nan"),
-                       state_err=float("nan"))
-            if obs is not None:
-                row["obs_err"] = float("nan")
-        rows.append(row)
-    return rows
-
-
-def _obs_kstep(model: Any, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
-               obs: ObsScales | None) -> list[dict[str, float]]:
-    """:func:`kstep_errors` of an observation model (``bnn_obs``)."""
-    if obs is None:
-        raise ValueError("an observation model needs the observation scales (obs_scales)")
-    with torch.no_grad():
-        pred = _obs_rollout(model, win["obs"], win["action"], obs.layout.exogenous)
-    idx = list(obs.layout.dynamic)
-    rows = []
-    for k in horizons:
-        if k > pred.shape[1]:
-            continue
-        p, t = pred[:, k - 1], win["obs"][:, k]
-        ok = torch.isfinite(p).all(1)
-        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok)),
-                                 "base_pos_err": float("nan"), "base_rot_err": float("nan"),
-                                 "state_err": float("nan"), "joint_rmse": float("nan"), "obs_err": float("nan")}
-        if ok.any():
-            row["joint_rmse"] = float((p[ok][:, :12] - t[ok][:, :12]).square().mean().sqrt())
-            row["obs_err"] = float(((p[ok][:, idx] - t[ok][:, idx]) / obs.obs_std).square().mean().sqrt())
-        rows.append(row)
-    return rows
 
 
 @torch.no_grad()

@@ -112,10 +112,11 @@ class DynamicsTask(Task):
     """A dynamics variant (``bnn``, ``lnn_fd``, ``lnn_diag``, ``lnn_id``, ``lnn_com``, the action-fed ones).
 
     Every batch feeds the model what the variant is registered to take (``learners.registry.input_of``:
-    the logged torque or the logged action, :func:`learners.dataset.dynamics_batch`). With ``rollout_horizon`` H > 1 (full-state forward models only) the training loss is the
-    open-loop rollout loss on H-step windows (SliceSampler): from the true start state, feed the
-    logged torques, and average ``mean(((q_k - q*_k)/std(dq))^2) + mean(((qd_k - qd*_k)/std(dqd))^2)``
-    over k = 1..H, all in the heading frame of the window start (feeding the registered input). Validation stays one-step.
+    the logged torque or the logged action, :func:`learners.dataset.dynamics_batch`). With
+    ``rollout_horizon`` H > 1 (full-state forward models only) the training loss is the open-loop
+    rollout loss on H-step windows (SliceSampler): from the true start state, feed the logged inputs,
+    and average ``mean(((q_k - q*_k)/std(dq))^2) + mean(((qd_k - qd*_k)/std(dqd))^2)`` over k = 1..H,
+    all in the heading frame of the window start. Validation stays one-step.
     """
 
     def __init__(self, variant: str, ds: OfflineDataset, model_cfg: Any = None, hidden: int = 256,

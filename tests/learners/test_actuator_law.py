@@ -49,8 +49,8 @@ def test_known_law_includes_mjcf_damping_and_friction() -> None:
     mujoco.mj_forward(m, d)
     qd_j = torch.as_tensor(d.qvel[6:].copy())
     passive = law.passive_force(qd_j).numpy()
-    # damping part equals MuJoCo's qfrc_damping; the rest is the smoothed dry friction
-    assert np.allclose(passive + np.asarray(friction) * np.tanh(d.qvel[6:] / FRICTION_VEL), d.qfrc_damping[6:])
+    # the damping part is MuJoCo's passive force (the MJCF has no joint springs); the rest the smoothed friction
+    assert np.allclose(passive + np.asarray(friction) * np.tanh(d.qvel[6:] / FRICTION_VEL), d.qfrc_passive[6:])
     action = torch.zeros(12, dtype=torch.float64)
     q_j = torch.as_tensor(d.qpos[7:].copy())
     total = law.joint_force(action, q_j, qd_j)
