@@ -53,20 +53,22 @@ from tyro.conf import Positional
 from learners.dataset import DatasetConfig, OfflineDataset, dynamics_batch, split_state
 from learners.devices import check_device
 from learners.kstep import (  # re-exported: the k-step evaluation lives in learners.kstep
-    BASE_POS_CAP,  # noqa: F401
+    BASE_POS_CAP,
     DRIVES,  # noqa: F401
-    STATE_ERR_CAP,  # noqa: F401
+    STATE_ERR_CAP,
     ObsScales,
     _obs_kstep,  # noqa: F401
     _obs_rollout,  # noqa: F401
     _safe_rollout,  # noqa: F401
+    capped,
     kstep_errors,
     obs_scales,
     state_scales,
     true_windows,
 )
+from learners.paired import paired_bootstrap
 from learners.registry import EVAL_VARIANTS as VARIANTS
-from learners.registry import LNN_FULL, OBS_VARIANTS
+from learners.registry import LNN_FULL, OBS_VARIANTS, input_of
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
 from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
@@ -89,7 +91,7 @@ class EvalConfig:
     """Seeds to evaluate (default: every seed found)."""
     out: Path | None = None
     """Output directory: JSON, CSV, PNG (default ``<run>/eval``)."""
-    horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
+    horizons: tuple[int, ...] = (1, 5, 10, 25, 50, 100)
     """Open-loop horizons k."""
     max_windows: int = 256
     """Test windows per evaluation (evenly spread)."""
@@ -115,6 +117,17 @@ class EvalConfig:
     """Which collectors of the archive to evaluate on (``--collectors`` / ``--exclude-collectors``)."""
     exact_structure: bool = True
     """Also check how well MuJoCo's own M, c, g with F = 0 explain the test accelerations."""
+    budget_roots: tuple[str, ...] = ()
+    """More checkpoint roots as ``LABEL=ROOT`` (e.g. ``3000=ckpt_3000``: the same variants at another step
+    budget); their models are named ``<variant>#<LABEL>`` and compared on the same windows."""
+    reference: str = "bnn_act"
+    """Variant every other model is paired against (the episode-bootstrap CIs of ``paired``), at every
+    budget it has."""
+    actuator_drive: bool = True
+    """Also score every torque-fed full-state model driven by the PD actuator at its own predicted state
+    (``<variant>@actuator``; the planner's use), beside the open-loop logged-torque score."""
+    n_boot: int = 2000
+    """Bootstrap replicates of the paired comparison."""
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -421,13 +434,18 @@ def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], ful
                     tr.run(cfg.se_steps, progress=False)
                     model, source = task.model.cpu().eval(), f"trained {cfg.se_steps} steps"
                 k = min(25, int(win["u"].shape[1]))
-                kk = kstep_errors(model, v, win, (k,), q_std, qd_std, obs)
+                k2 = min(50, int(win["u"].shape[1]))
+                kk = {int(r["k"]): r for r in kstep_errors(model, v, win, (k, k2), q_std, qd_std, obs)}
+                nan = float("nan")
                 rows.append({"variant": v, "seed": seed, "n_train": size, "source": source,
                              "test_one_step_err": one_step_error(model, v, full), "k": k,
-                             "state_err_k": kk[0]["state_err"], "base_pos_err_k": kk[0]["base_pos_err"]})
+                             "state_err_k": kk[k].get("state_err_mean", nan),
+                             "state_err_k_median": kk[k].get("state_err_median", nan),
+                             "diverged_k": kk[k]["diverged"], "base_pos_err_k": kk[k].get("base_pos_err_mean", nan),
+                             "k2": k2, "state_err_k2": kk[k2].get("state_err_mean", nan)})
                 if obs is not None:
                     rows[-1]["test_one_step_obs_err"] = one_step_obs_error(model, v, full, obs)
-                    rows[-1]["obs_err_k"] = kk[0]["obs_err"]
+                    rows[-1]["obs_err_k"] = kk[k]["obs_err"]
                 print(json.dumps({"sample_efficiency": rows[-1]}), file=sys.stderr, flush=True)
     return rows
 
@@ -499,12 +517,12 @@ def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], k
     made.append("loss_curves.png")
 
     with_obs = any("obs_err" in r for r in kstep)
-    metrics = ("base_pos_err", "base_rot_err", "state_err", *(("obs_err",) if with_obs else ()))
+    metrics = ("base_pos_err_mean", "base_rot_err", "state_err_mean", *(("obs_err",) if with_obs else ()))
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.4 * len(metrics), 4))
     for metric, ax in zip(metrics, axes):
         by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
         for r in kstep:
-            by[r["variant"]][r["k"]].append(r.get(metric, float("nan")))
+            by[r.get("model", r["variant"])][r["k"]].append(r.get(metric, float("nan")))
         for v, d in by.items():
             ks = sorted(d)
             ys = [_mean(d[k]) for k in ks]
@@ -556,17 +574,21 @@ def summarise(kstep: list[dict[str, Any]], physics: list[dict[str, Any]],
     """Mean +- std over seeds: k-step metrics per (variant, k), physics metrics per variant, sample
     efficiency per (variant, n_train)."""
     out: dict[str, Any] = {"kstep": {}, "physics": {}, "sample_efficiency": {}}
+    def name(r: dict[str, Any]) -> str:
+        return r.get("model", r["variant"])
+
     for r in kstep:
-        key = f"{r['variant']}/k{int(r['k'])}"
+        key = f"{name(r)}/k{int(r['k'])}"
         if key in out["kstep"]:
             continue
-        rows = [x for x in kstep if x["variant"] == r["variant"] and x["k"] == r["k"]]
+        rows = [x for x in kstep if name(x) == name(r) and x["k"] == r["k"]]
         out["kstep"][key] = {m: _mean_std([x.get(m, float("nan")) for x in rows])
-                             for m in ("state_err", "base_pos_err", "base_rot_err", "joint_rmse", "diverged",
-                                       "obs_err")}
-    for v in sorted({r["variant"] for r in physics}):
-        rows = [x for x in physics if x["variant"] == v]
-        keys = [k for k in rows[0] if k not in ("variant", "seed", "version")]
+                             for m in ("state_err_mean", "state_err_median", "diverged", "state_err",
+                                       "base_pos_err_mean", "base_pos_err_median", "base_pos_err", "base_rot_err",
+                                       "joint_rmse", "obs_err")}
+    for v in sorted({name(r) for r in physics}):
+        rows = [x for x in physics if name(x) == v]
+        keys = [k for k in rows[0] if k not in ("variant", "model", "seed", "version")]
         out["physics"][v] = {k: _mean_std([x.get(k, float("nan")) for x in rows]) for k in keys}
     for r in se:
         key = f"{r['variant']}/{r['n_train']}"
@@ -643,6 +665,102 @@ def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
     return out
 
 
+def act_claims(paired: list[dict[str, Any]], kstep: list[dict[str, Any]], se: list[dict[str, Any]],
+               physics: list[dict[str, Any]], lnn: str = "lnn_fd_act", mlp: str = "bnn_act") -> dict[str, Any]:
+    """Issue 21's claims for the action-fed pair: ``lnn`` at least 20 % below ``mlp`` at k = 50 and 100 with
+    the episode-bootstrap CI of the difference excluding 0, at every pair of step budgets scored; the
+    accuracy factor ``mlp / lnn`` (the paper's 2-10x); the data ``lnn`` needs to reach ``mlp``'s full-data
+    k = 25 error (the paper's 10x; the goal 1/3); its mass-matrix error in and out of distribution."""
+    out: dict[str, Any] = {}
+    margin = {}
+    for r in paired:
+        a, b = r["a"], r["b"]
+        if a.split("#")[0] != lnn or b.split("#")[0] != mlp or r["k"] not in (25, 50, 100):
+            continue
+        margin[f"{a} vs {b} k{r['k']}"] = {
+            "diff": r["diff"], "ci": [r["diff_lo"], r["diff_hi"]], "rel": r["rel"],
+            "rel_ci": [r["rel_lo"], r["rel_hi"]],
+            "mean_lnn": r["mean_a"], "mean_mlp": r["mean_b"], "accuracy_factor": r["mean_b"] / r["mean_a"],
+            "holds_20pct": bool(r["rel"] <= -0.2 and r["diff_hi"] < 0), "ci_excludes_zero": r["excludes_zero"]}
+    if margin:
+        out[f"{lnn}_vs_{mlp}"] = {"claim": f"{lnn} >= 20 % below {mlp} at k = 50 and 100, CI of the difference "
+                                           "excluding 0 (state_err_mean, episode bootstrap)", "pairs": margin}
+    if se:
+        def err(v: str, n: int) -> float:
+            return _mean([r.get("state_err_k", float("nan")) for r in se if r["variant"] == v and r["n_train"] == n])
+
+        ns = sorted({r["n_train"] for r in se if r["variant"] == lnn})
+        nm = sorted({r["n_train"] for r in se if r["variant"] == mlp})
+        if ns and nm:
+            target = err(mlp, nm[-1])
+            reach = next((n for n in ns if err(lnn, n) <= target), None)
+            out[f"{lnn}_data_to_reach_{mlp}_full_data_k25"] = {
+                "mlp_n": nm[-1], "mlp_state_err_k25": target, "lnn_n": reach,
+                "lnn_by_n": {str(n): err(lnn, n) for n in ns}, "mlp_by_n": {str(n): err(mlp, n) for n in nm},
+                "fraction": (reach / nm[-1]) if reach else None,
+                "holds_third": bool(reach is not None and reach <= nm[-1] / 3),
+                "holds_tenth": bool(reach is not None and reach <= nm[-1] / 10)}
+    rows = [r for r in physics if r.get("model", r["variant"]) == lnn]
+    if rows:
+        test = _mean([r["mass_rel_frob"] for r in rows])
+        ood = {p: _mean([r.get(f"ood_{p}_mass_rel_frob", float("nan")) for r in rows]) for p in OOD_POSES}
+        out[f"{lnn}_mass_matrix"] = {"test_rel_frob": test, "ood_rel_frob": ood,
+                                     "claim": "<= 0.3 on test states, <= 0.5 on the OOD poses",
+                                     "holds": bool(test <= 0.3 and all(v <= 0.5 for v in ood.values()))}
+    return out
+
+
+def _roots(cfg: EvalConfig) -> list[tuple[str, Path]]:
+    """``[("", main root), (label, root), ...]`` from ``--checkpoints`` and ``--budget-roots``."""
+    out: list[tuple[str, Path]] = [("", Path(cfg.checkpoints or "."))]
+    for item in cfg.budget_roots:
+        label, sep, root = item.partition("=")
+        if not sep or not label or not root or "#" in label or "@" in label:
+            raise UserError(f"--budget-roots takes LABEL=ROOT (label without # or @), got {item!r}")
+        if not Path(root).is_dir():
+            raise FileNotFoundError(f"no checkpoint root at {root} (--budget-roots {item})")
+        out.append((label, Path(root)))
+    return out
+
+
+def model_name(variant: str, budget: str = "", drive: str = "input") -> str:
+    """How a scored model is named in ``eval.json``: ``<variant>[#<budget>][@actuator]``."""
+    return variant + (f"#{budget}" if budget else "") + ("@actuator" if drive == "actuator" else "")
+
+
+def drives_for(variant: str, actuator_drive: bool = True) -> tuple[str, ...]:
+    """The drives a variant is scored under: its registered input, plus the actuator in the loop for the
+    torque-fed full-state models."""
+    if actuator_drive and variant not in OBS_VARIANTS and variant != "lnn_com" and input_of(variant) == "torque":
+        return ("input", "actuator")
+    return ("input",)
+
+
+def paired_table(per_window: dict[str, dict[int, dict[int, np.ndarray]]], episode: np.ndarray, reference: str,
+                 n_boot: int = 2000) -> list[dict[str, Any]]:
+    """Every scored model against every budget of ``reference`` at every k: :func:`learners.paired.paired_bootstrap`
+    of the capped per-window ``state_err`` (mean over each model's seeds), ``a`` the model, ``b`` the reference.
+
+    Args:
+        per_window: model name -> seed -> k -> Shape (W,) capped per-window state errors.
+        episode: Shape (W,) test episode of each window.
+    """
+    refs = [m for m in per_window if m.split("#")[0] == reference]
+    rows = []
+    for ref in refs:
+        for m in per_window:
+            if m == ref:
+                continue
+            ks = sorted(set.intersection(*(set(d) for d in per_window[m].values()),
+                                         *(set(d) for d in per_window[ref].values())))
+            for k in ks:
+                a = np.stack([d[k] for d in per_window[m].values()])
+                b = np.stack([d[k] for d in per_window[ref].values()])
+                rows.append({"a": m, "b": ref, "k": k, "seeds_a": len(a), "seeds_b": len(b),
+                             **paired_bootstrap(a, b, episode, n_boot=n_boot, seed=k)})
+    return rows
+
+
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     """Everything ``loco eval-dynamics`` does; returns the ``eval.json`` content."""
     bad = [v for v in cfg.variants if v not in VARIANTS]
@@ -655,15 +773,22 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     check_device(cfg.device)
     if not Path(cfg.checkpoints).is_dir():
         raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}; train with `loco learn {cfg.archive} --all`")
+    roots = _roots(cfg)
     found = discover(cfg.checkpoints, cfg.variants)
     chosen = main_checkpoints(found, cfg.seeds)
-    if not chosen and not cfg.sample_efficiency:  # nothing at all: the one error line, no warnings before it
+    scored: dict[tuple[str, int], tuple[str, str, Found]] = {}  # (name, seed) -> (variant, budget, checkpoint)
+    for label, root in roots:
+        at_root = chosen if not label else main_checkpoints(discover(root, cfg.variants), cfg.seeds)
+        for (v, seed), f in at_root.items():
+            scored[(model_name(v, label), seed)] = (v, label, f)
+    if not scored and not cfg.sample_efficiency:  # nothing at all: the one error line, no warnings before it
         raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     for v in cfg.variants:  # requested but absent: one line each, never a silent skip
         if not any(cv == v for cv, _ in chosen):
             print(f"loco eval-dynamics: warning: no full-data {v} checkpoint under {cfg.checkpoints}; {v} skipped "
                   f"(train it with `loco learn {cfg.archive} --variant {v}`)", file=sys.stderr, flush=True)
-    split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
+    first = next(iter(scored.values()))[2] if scored else None
+    split_cfg = first.manifest.config.get("split", {}) if first is not None else {}
     ds = OfflineDataset.from_archive(cfg.archive, DatasetConfig(val_fraction=split_cfg.get("val_fraction", 0.1),
                                                                test_fraction=split_cfg.get("test_fraction", 0.1)),
                                      select=cfg.select)
@@ -680,27 +805,41 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         obs = None
         print(f"loco eval-dynamics: warning: {err}; obs_err left out", file=sys.stderr, flush=True)
 
-    kstep, physics, curves, warnings = [], [], {}, []
-    bar = tqdm(sorted(chosen.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
-    for (v, seed), f in bar:
-        bar.set_postfix_str(f"{v} seed {seed}")
+    kstep: list[dict[str, Any]] = []
+    physics: list[dict[str, Any]] = []
+    curves: dict[tuple[str, int], list[dict[str, float]]] = {}
+    warnings: list[str] = []
+    per_window: dict[str, dict[int, dict[int, np.ndarray]]] = defaultdict(dict)
+    bar = tqdm(sorted(scored.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
+    for (name, seed), (v, label, f) in bar:
+        bar.set_postfix_str(f"{name} seed {seed}")
         if f.manifest.data_hash != ds.data_hash:
             warnings.append(f"{f.path}: trained on data {f.manifest.data_hash[:19]}, evaluating on {ds.data_hash[:19]}")
         model = load_checkpoint(f.path).build()
-        curves[(v, seed)] = _read_curve(f.path)
-        for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std, obs):
-            kstep.append({"variant": v, "seed": seed, "version": f.version, **row})
+        curves[(name, seed)] = _read_curve(f.path)
+        for drive in drives_for(v, cfg.actuator_drive):
+            pw: dict[int, dict[str, torch.Tensor]] = {}
+            m = model_name(v, label, drive)
+            for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std, obs, drive=drive, per_window=pw):
+                kstep.append({"variant": v, "model": m, "budget": label, "drive": drive, "seed": seed,
+                              "version": f.version, **row})
+            if v not in OBS_VARIANTS and v != "lnn_com":
+                per_window[m][seed] = {k: capped(e["state_err"], STATE_ERR_CAP).numpy() for k, e in pw.items()}
         if v in LNN_FULL and cfg.physics_states > 0:
-            physics.append({"variant": v, "seed": seed, "version": f.version,
+            physics.append({"variant": v, "model": name, "seed": seed, "version": f.version,
                             **physics_checks(model, ds, cfg.physics_states), **ood_mass_checks(model)})
-        print(json.dumps({"evaluated": v, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
+        print(json.dumps({"evaluated": name, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
     seeds = sorted({s for _, s in chosen}) or list(cfg.seeds or (0,))
     se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std, obs) if cfg.sample_efficiency else []
+    paired = paired_table(per_window, win["episode"].numpy(), cfg.reference, cfg.n_boot)
 
     _write_csv(out / "kstep.csv", kstep)
     _write_csv(out / "physics.csv", physics)
     _write_csv(out / "sample_efficiency.csv", se)
+    _write_csv(out / "paired.csv", paired)
     figures = _figures(out, curves, kstep, se)
+    main_rows = [r for r in kstep if r["model"] == r["variant"]]  # the main budget, registered input
+    main_physics = [r for r in physics if r["model"] == r["variant"]]
     result = {
         "archive": str(cfg.archive),
         "data_hash": ds.data_hash,
@@ -708,13 +847,22 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         "test_transitions": len(ds.index["test"]),
         "train_transitions": len(ds.index["train"]),
         "windows": int(win["q"].shape[0]),
-        "checkpoints": {f"{v}/seed{s}": str(f.path) for (v, s), f in sorted(chosen.items())},
+        "window_episodes": int(torch.unique(win["episode"]).numel()),
+        "protocol": {"horizons": list(cfg.horizons), "max_windows": cfg.max_windows, "window_stride": max(1, hmax // 2),
+                     "state_err_cap": STATE_ERR_CAP, "base_pos_cap": BASE_POS_CAP, "n_boot": cfg.n_boot,
+                     "reference": cfg.reference,
+                     "mean": "state_err_mean: mean over all windows, each window's state_err capped at state_err_cap, "
+                             "a diverged window counted at the cap; state_err: mean over finite windows only",
+                     "paired": "per-window capped state_err, mean over seeds; a - b; 95% percentile CI of a "
+                               "bootstrap over test episodes"},
+        "checkpoints": {f"{n}/seed{s}": str(f.path) for (n, s), (_v, _l, f) in sorted(scored.items())},
         "kstep": kstep,
         "physics": physics,
         "sample_efficiency": se,
+        "paired": paired,
         "exact_structure": exact_structure_check(ds) if cfg.exact_structure else {},
         "summary": summarise(kstep, physics, se),
-        "claims": _claims(kstep, se, physics),
+        "claims": {**_claims(main_rows, se, main_physics), **act_claims(paired, kstep, se, physics)},
         "figures": figures,
         "warnings": warnings,
     }

@@ -31,7 +31,7 @@ from planners.components import ObsLayout, PolicyFn, TrackingReward
 from planners.loading import DYNAMICS, Components
 from planners.mppi import MPPI, MPPIConfig, PlanResult
 from planners.oracle import MujocoWorld, OracleRoot
-from planners.world import HISTORY, Bootstrap, LearnedWorld, Root
+from planners.world import HISTORY, Bootstrap, LearnedWorld, Root, input_kind_of
 
 _EXTRAS_BY_PREFERENCE: tuple[dict[str, bool], ...] = (
     {}, {"base_ang_vel": True}, {"gait_phase": True}, {"base_ang_vel": True, "gait_phase": True},
@@ -145,7 +145,7 @@ class Controller:
                 reward=DreamerReward(comps.dreamer) if comps.dreamer is not None else None,
                 value=DreamerValue(comps.dreamer) if comps.dreamer is not None else None,
                 policy=self.policy,
-                input_kind="com_context" if variant == "lnn_com" else "torque",
+                input_kind=input_kind_of(variant),
                 layout=self.layout,
                 bootstrap=bootstrap,
                 bootstrap_steps=bootstrap_steps,

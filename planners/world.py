@@ -23,9 +23,10 @@ dynamics predict the torso only; the joints then follow their targets with a fir
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -50,6 +51,19 @@ from planners.components import (
 from planners.mppi import Rollout
 
 InputKind = Literal["torque", "action", "com_context"]
+
+
+def input_kind_of(variant: str) -> InputKind:
+    """What the learned world feeds a dynamics variant as ``u``: its registered input
+    (:func:`learners.registry.input_of`: ``"action"`` for the action-fed variants, which apply the shared PD
+    law themselves at every sub-step), ``"com_context"`` for ``lnn_com``, else the actuator's torque."""
+    from learners.registry import input_of
+
+    if variant == "lnn_com":
+        return "com_context"
+    return input_of(variant)
+
+
 Bootstrap = Literal["value", "policy", "policy_value"]
 
 HISTORY = 3
@@ -61,7 +75,8 @@ class PDActuator:
     """The simulated actuator in closed form: ``clip(Kp·err − Kd·vel)`` on the newest step.
 
     Stands in for the learned actuator when none is loaded (the ground truth it imitates, up to
-    the substep averaging).
+    the substep averaging); the law is the shared :class:`learners.models.actuator_law.PDActuatorLaw`
+    (the one the action-fed models and the evaluation use) unless other gains are given.
     """
 
     kp: float = go1.KP
@@ -69,9 +84,20 @@ class PDActuator:
 
     def __call__(self, pos_err: Tensor, vel: Tensor) -> Tensor:
         """pos_err, vel: (S, history, 12) -> torque (S, 12)."""
+        if self.kp == go1.KP and self.kd == go1.KD:
+            return _shared_law().torque_from_error(pos_err[:, 0], vel[:, 0])
         limit = torch.as_tensor(go1.TORQUE_LIMITS, dtype=pos_err.dtype)
         tau = self.kp * pos_err[:, 0] - self.kd * vel[:, 0]
         return torch.maximum(torch.minimum(tau, limit), -limit)
+
+
+@functools.lru_cache(maxsize=1)
+def _shared_law() -> Any:
+    """The project's PD actuator law (no passive terms: the planner's torque models were trained on
+    MuJoCo's ``actuator_force``)."""
+    from learners.models.actuator_law import PDActuatorLaw
+
+    return PDActuatorLaw(passive=False)
 
 
 @dataclass

@@ -75,8 +75,12 @@ class PDActuatorLaw(nn.Module):
 
     def torque(self, target: Tensor, q_j: Tensor, qd_j: Tensor) -> Tensor:
         """MuJoCo's ``actuator_force``: ``clip(Kp (target - q_j) - Kd qd_j, +-limit)``. Shapes (..., 12)."""
-        lim = self.limit.to(q_j)
-        tau = self.kp * (target - q_j) - self.kd * qd_j
+        return self.torque_from_error(target - q_j, qd_j)
+
+    def torque_from_error(self, pos_err: Tensor, qd_j: Tensor) -> Tensor:
+        """:meth:`torque` from the position error ``target - q_j``. Shapes (..., 12)."""
+        lim = self.limit.to(qd_j)
+        tau = self.kp * pos_err - self.kd * qd_j
         return torch.maximum(torch.minimum(tau, lim), -lim)
 
     def passive_force(self, qd_j: Tensor) -> Tensor:
