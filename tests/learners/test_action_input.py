@@ -12,13 +12,13 @@ from learners.dataset import OfflineDataset
 from learners.kstep import STATE_ERR_CAP, kstep_errors, state_scales, true_windows
 from learners.registry import build, default_config, input_of
 from learners.train import DynamicsTask
+from pipeline.sim import go1_constants as go1
+from pipeline.sim.config import EnvConfig
+from pipeline.sim.env import Go1BatchEnv
 from planners.controller import Controller
 from planners.loading import Components
 from planners.mppi import MPPIConfig
 from planners.world import LearnedWorld, Root, input_kind_of
-from pipeline.sim import go1_constants as go1
-from pipeline.sim.config import EnvConfig
-from pipeline.sim.env import Go1BatchEnv
 from tests.go1_data import columns_from_env
 
 torch.set_num_threads(1)
