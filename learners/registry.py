@@ -59,10 +59,10 @@ context (listed as ``"torque"``: the torque is part of it)."""
 ACT_OVERRIDES: dict[str, dict[str, Any]] = {
     "bnn_act": {},
     "bnn_si_act": {"actuator": "pd", "substeps": 4},
-    "lnn_fd_act": {"actuator": "pd", "substeps": 4},
+    "lnn_fd_act": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator"},
     "lnn_fd_act1": {"actuator": "pd", "substeps": 1},
-    "lnn_fd_act_pin": {"actuator": "pd", "substeps": 4, "mass_prior_weight": 1.0},
-    "lnn_contact_act": {"actuator": "pd", "substeps": 4},
+    "lnn_fd_act_pin": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator", "mass_prior_weight": 1.0},
+    "lnn_contact_act": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator"},
 }
 """Config fields each action-fed variant sets over its torque-fed base's default config."""
 BASE_OF: dict[str, str] = {"bnn_act": "bnn", "bnn_si_act": "bnn_si", "lnn_fd_act": "lnn_fd", "lnn_fd_act1": "lnn_fd",
@@ -187,21 +187,20 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
         cfg: a ``BNNConfig`` / ``LNNConfig`` / dict, or ``None`` for the class defaults (Go1 sizes;
             ``lnn_com``: its CoM defaults). A config of the other family is converted by copying
             shared fields (e.g. an ``LNNConfig`` gives a BNN with the same n_q, n_u, hidden, dt).
-            The variant fixes ``solve`` (``lnn_diag`` -> "eig") and ``actuated`` (``lnn_com`` ->
-            False) by ``dataclasses.replace``.
+            The variant fixes ``solve`` (``lnn_diag`` -> "eig"), ``actuated`` (``lnn_com`` ->
+            False) and the action-fed variants their :data:`ACT_OVERRIDES` by ``dataclasses.replace``.
     """
     from learners.models import bnn, lnn
     from learners.models.base import coerce_config
 
     check(variant, ALL_DYNAMICS)
-    if variant in ACT_OVERRIDES:
+    if variant in ACT_OVERRIDES:  # the variant fixes its input fields, as lnn_diag fixes its solve
         if cfg is None:
             cfg = default_config(variant)
-        want = ACT_OVERRIDES[variant].get("actuator", "none")
-        if getattr(cfg, "actuator", want if isinstance(cfg, dict) else None) != want and not (
-                isinstance(cfg, dict) and cfg.get("actuator", "none") == want):
-            raise ValueError(f"{variant} needs a config with actuator={want!r}")
-        variant = base_of(variant)
+        base = base_of(variant)
+        cfg = dataclasses.replace(coerce_config(cfg, bnn.BNNConfig if base.startswith("bnn") else lnn.LNNConfig),
+                                  **ACT_OVERRIDES[variant])
+        variant = base
     if variant == "bnn":
         return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
     if variant == "bnn_si":

@@ -133,6 +133,11 @@ class LNNConfig:
             (:class:`~learners.models.actuator_law.PDActuatorLaw`) at the start of *every* sub-step, so the
             torque follows the predicted joint state within the step; ``F_theta`` then sees that torque
             as its ``u`` input (normalised with the logged torque's statistics).
+        substep_terms: with ``actuator="pd"`` and ``substeps`` > 1, what is re-evaluated at every sub-step:
+            ``"all"`` (default): ``M, c, g, F_theta`` and the law, at ``substeps`` times the cost;
+            ``"actuator"``: only the PD law (the stiff, fast part), with ``M`` (its Cholesky factor),
+            ``c + g`` and ``F_theta`` (seeing the start-state torque) held from the step's start state,
+            at about the cost of one network evaluation.
     """
 
     n_q: int = 18
@@ -160,6 +165,7 @@ class LNNConfig:
     contact_force_weight: float = 0.0
     substeps: int = 1
     actuator: Literal["none", "pd"] = "none"
+    substep_terms: Literal["all", "actuator"] = "all"
 
     def resolved_mass_prior(self) -> str:
         """``"go1"`` or ``"none"`` (``"auto"`` resolved by shape, see :attr:`mass_prior`)."""
@@ -194,6 +200,8 @@ class LNNConfig:
             raise ValueError("dt must be > 0")
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
+        if self.substep_terms not in ("all", "actuator"):
+            raise ValueError(f"substep_terms must be 'all' or 'actuator', got {self.substep_terms!r}")
         if self.actuator not in ("none", "pd"):
             raise ValueError(f"actuator must be 'none' or 'pd', got {self.actuator!r}")
         if self.actuator == "pd" and (self.n_u != 12 or not self.actuated or self.n_q != 18):
@@ -903,6 +911,8 @@ class LagrangianDynamics(DynamicsModel):
         (:meth:`known_torque`). Shapes (batch, n_q)."""
         n = self.cfg.substeps
         h = self.dt / n
+        if self.law is not None and n > 1 and self.cfg.substep_terms == "actuator":
+            return self._step_held_terms(q, qd, u)
         action = u
         for _ in range(n):
             if self.law is not None:
@@ -911,6 +921,27 @@ class LagrangianDynamics(DynamicsModel):
                 qdd = self._forward_dynamics_t(q, qd, u, self.cfg.solve)
             else:
                 qdd = self.forward_dynamics(q, qd, u)
+            qd = qd + qdd * h
+            q = q + qd * h
+        return q, qd
+
+    def _step_held_terms(self, q: Tensor, qd: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`step` with ``substep_terms="actuator"``: ``M`` (factorised once), ``c + g`` and ``F_theta``
+        at the start state (F seeing the start-state torque); the PD law re-evaluated at every sub-step.
+        q, qd Shape (batch, n_q), action Shape (batch, 12)."""
+        n = self.cfg.substeps
+        h = self.dt / n
+        tau = self.known_torque(q, qd, action)
+        net, bias = self._terms(q, qd)
+        held = -bias if self.force is None else self.external_force(q, qd, tau) - bias
+        L = self._dense(net.padded)
+        C = L if self.eps == 0.0 else torch.linalg.cholesky(self._mass_from_factor(L))
+        for i in range(n):
+            if i:
+                tau = self.known_torque(q, qd, action)
+            rhs = (self.actuation(tau) + held).unsqueeze(2)
+            y = torch.linalg.solve_triangular(C, rhs, upper=False)
+            qdd = torch.linalg.solve_triangular(C.transpose(1, 2), y, upper=True).squeeze(2)
             qd = qd + qdd * h
             q = q + qd * h
         return q, qd
