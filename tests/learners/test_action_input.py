@@ -132,3 +132,19 @@ def test_diverged_windows_change_the_reported_mean(ds: OfflineDataset) -> None:
     assert row["state_err_mean"] == pytest.approx(want)
     assert row["state_err_mean"] > 2 * row["state_err"]
     assert row["state_err_median"] >= float(finite.median())
+
+
+@pytest.mark.parametrize("variant, calls", [("lnn_fd_act", 4), ("lnn_fd_act1", 1), ("bnn_si_act", 4)])
+def test_pd_law_is_evaluated_at_every_substep_state(variant: str, calls: int) -> None:
+    model = build(variant, default_config(variant, 16))
+    seen: list[Tensor] = []
+    model.law.register_forward_hook(lambda _m, args, _out: seen.append(args[1].detach().clone()))
+    q = torch.zeros(5, 18)
+    q[:, 2], q[:, 6:] = 0.27, torch.as_tensor(go1.NOMINAL_JOINTS, dtype=torch.float32)
+    qd = torch.zeros(5, 18)
+    qd[:, 6:] = 2.0
+    model.step(q, qd, torch.full((5, 12), 3.0))
+    assert len(seen) == calls
+    torch.testing.assert_close(seen[0], q[:, 6:])
+    for a, b in zip(seen, seen[1:]):  # each sub-step sees the joints the previous one moved
+        assert (a - b).abs().max() > 1e-4
