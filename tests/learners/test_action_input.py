@@ -3,6 +3,8 @@ in the k-step evaluation and in the planner's learned world; the evaluation's me
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -146,5 +148,5 @@ def test_pd_law_is_evaluated_at_every_substep_state(variant: str, calls: int) ->
     model.step(q, qd, torch.full((5, 12), 3.0))
     assert len(seen) == calls
     torch.testing.assert_close(seen[0], q[:, 6:])
-    for a, b in zip(seen, seen[1:]):  # each sub-step sees the joints the previous one moved
+    for a, b in itertools.pairwise(seen):  # each sub-step sees the joints the previous one moved
         assert (a - b).abs().max() > 1e-4
