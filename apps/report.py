@@ -145,7 +145,7 @@ def _fig_prediction_error(kstep: list[dict[str, Any]], path: Path) -> bool:
     for row in kstep:
         value = row.get("base_pos_err")
         if value is not None and math.isfinite(value):
-            by[row["variant"]][row["k"]].append(value)
+            by[row.get("model", row["variant"])][row["k"]].append(value)
     if not by:
         return False
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -291,10 +291,15 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
            f"segments {len(manifest.get('segments', []))}, data hash `{ev.get('data_hash', 'n/a')}`; "
            f"train/test transitions {ev.get('train_transitions', 'n/a')}/{ev.get('test_transitions', 'n/a')}.", ""]
     md += ["## Dynamics models (held-out episodes)", ""]
-    kstep = ev.get("kstep", [])
+    kstep = [dict(r, variant=r.get("model", r["variant"])) for r in ev.get("kstep", [])]  # one row per scored model
     ks = sorted({row["k"] for row in kstep})
     variants = sorted({row["variant"] for row in kstep})
-    metrics = [("base_pos_err", "base position error (m)"), ("state_err", "normalised state error")]
+    capped = any("state_err_mean" in r for r in kstep)  # issue 21: means over all windows, diverged capped
+    metrics = ([("base_pos_err_mean", "base position error (m), capped mean over all windows"),
+                ("state_err_mean", "normalised state error, capped mean over all windows"),
+                ("state_err_median", "normalised state error, median over all windows"),
+                ("diverged", "share of diverged windows")] if capped else
+               [("base_pos_err", "base position error (m)"), ("state_err", "normalised state error")])
     if any("obs_err" in r for r in kstep):
         metrics.append(("obs_err", "normalised observation error (dynamic observation columns; state models "
                                    "through the state -> observation map, bnn_obs directly)"))
@@ -306,7 +311,7 @@ def build_report(run: Path, out: Path) -> dict[str, Any]:
         if rows:
             md += [f"k-step {label}, mean ± std over seeds:", "",
                    _table(["variant"] + [f"k={int(k)}" for k in ks], rows), ""]
-    physics = ev.get("physics", [])
+    physics = [dict(r, variant=r.get("model", r["variant"])) for r in ev.get("physics", [])]
     if physics:
         rows = []
         for v in sorted({r["variant"] for r in physics}):
