@@ -109,7 +109,7 @@ GO1_ONLY: tuple[str, ...] = ("lnn_contact", "bnn_si_act", "lnn_fd_act", "lnn_fd_
 def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
     """``name`` if it is in ``allowed``, else a ``ValueError`` listing the choices."""
     if name not in allowed:
-        kind = "dynamics variant" if allowed == DYNAMICS_VARIANTS else "variant"
+        kind = "dynamics variant" if allowed in (DYNAMICS_VARIANTS, ALL_DYNAMICS) else "variant"
         raise ValueError(f"unknown {kind} {name!r}; choose one of {', '.join(allowed)}")
     return name
 
