@@ -1,43 +1,35 @@
-"""``loco eval-dynamics``: compare the dynamics variants on held-out test episodes.
+"""``loco eval-dynamics``: compare the dynamics variants on held-out test episodes (the orchestrator).
 
-For every variant and seed (the newest checkpoint of each ``(variant, seed)`` trained on the full
-data, i.e. without ``--max-transitions``) it measures, on the *test* episodes of the archive:
+For every variant and seed (the newest checkpoint of each ``(variant, seed)`` trained on the full data,
+i.e. without ``--max-transitions``; with ``--budget-roots`` also those of other step budgets, named
+``<variant>#<label>``) it measures, on the *test* episodes of the archive, on the same windows:
 
-* **loss curves**: normalised validation dynamics loss vs iteration, read from each checkpoint's
-  ``metrics.csv`` (``loss_curves.png``, log scale);
-* **k-step open-loop error** for k in ``--horizons``: from the true state at the start of a window,
-  roll the model forward feeding the *logged* torques, and compare with the logged states, all in the
-  heading frame of the window start. Reported per k: base position error (m, Euclidean), base
-  orientation error (rad, norm of the wrapped rpy difference), joint angle RMSE (rad), and
-  ``state_err``, the RMS over all 36 numbers of ``(pred - true) / std`` with the training split's
-  state stds (:func:`state_scales`). ``lnn_com`` predicts only the CoM pose/twist (its context --
-  joint angles, velocities, torques -- is fed from the log), so its position / orientation errors
-  are those of the CoM pose and its joint / state errors are NaN. A rollout that blows up
-  (non-finite or > 1e3) is counted in ``diverged`` and excluded from the means (``kstep.csv``,
+* **loss curves** from each checkpoint's ``metrics.csv`` (``loss_curves.png``);
+* **k-step open-loop error** for k in ``--horizons`` (:mod:`learners.kstep`): every model fed what it is
+  registered to take (the logged torque, or the logged action for the action-fed variants), and every
+  torque-fed full-state model also driven by the PD actuator at its own predicted state
+  (``<variant>@actuator``, how the planner uses it). Per k: the capped mean over *all* windows
+  (``state_err_mean``, a diverged window counted at :data:`learners.kstep.STATE_ERR_CAP`), the median,
+  the diverged share, and the finite-window mean ``state_err`` of earlier reports (``kstep.csv``,
   ``kstep_error.png``);
-* **physical consistency** (full-state LNNs): the learned ``M(q)`` against MuJoCo's true mass matrix in
-  the same q coordinates *at the canonical q* (yaw = 0; M depends on yaw through the free joint's
-  world-frame linear velocity), as relative Frobenius error (whole matrix and joint block), the share
-  of test states where the learned M is SPD, and the energy balance over one step: the change of the
-  learned energy ``E = 1/2 qd^T M qd + V`` against the work of the logged joint torques
-  ``tau . (qd_j + qd_j') / 2 * dt``; MuJoCo's own energy change gives the reference residual (contacts
-  and joint damping also do work) (``physics.csv``);
-* **sample efficiency** (``--sample-efficiency``): one-step test error and 25-step state error vs the
-  number of training transitions, from checkpoints trained with ``loco learn --max-transitions N`` or,
-  where none exists, by training each variant at each size with ``--se-steps`` steps
-  (``sample_efficiency.csv``, ``sample_efficiency.png``); the k-step column is ``state_err_k`` at
-  k = min(25, max horizon).
+* **paired comparisons** (:mod:`learners.paired`): every model against every budget of ``--reference``
+  (default ``bnn_act``), per k, the mean paired per-window difference of the capped ``state_err`` with a
+  95 % CI from a bootstrap over test episodes (``paired.csv``);
+* **physical consistency** of the full-state LNNs (:mod:`learners.physics_eval`): learned ``M(q)``
+  against MuJoCo's at test states and at out-of-distribution poses, SPD share, energy balance
+  (``physics.csv``), and whether MuJoCo's own ``M, c, g`` explain the data (``exact_structure``);
+* **sample efficiency** (``--sample-efficiency``): one-step test error and the capped 25- and 50-step
+  state errors vs the number of training transitions, from ``--max-transitions`` checkpoints or trained
+  here with ``--se-steps`` (``sample_efficiency.csv``, ``sample_efficiency.png``).
 
-Everything is also in ``eval.json``, with the two claims of the issue checked against the numbers:
-``lnn_fd``'s 25-step state error at least 40 % below ``bnn``'s, and ``lnn_fd`` reaching ``bnn``'s
-full-data one-step error with a tenth of the data.
+Everything is also in ``eval.json``, with the claims checked against the numbers
+(:mod:`learners.eval_report`): the earlier ``lnn_fd`` vs ``bnn`` ones, and issue 21's ``lnn_fd_act`` vs
+``bnn_act`` margin at k = 25 / 50 / 100 with its CI, data efficiency and mass-matrix error.
 """
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import sys
 from collections import defaultdict
 from dataclasses import dataclass, field, replace
@@ -50,16 +42,39 @@ import tyro
 from tqdm import tqdm
 from tyro.conf import Positional
 
-from learners.dataset import DatasetConfig, OfflineDataset, com_context, dynamics_batch, split_state
+from learners.dataset import DatasetConfig, OfflineDataset, dynamics_batch
 from learners.devices import check_device
+from learners.eval_report import _claims, _figures, _read_curve, _write_csv, act_claims, summarise
+from learners.kstep import (  # re-exported: the k-step evaluation lives in learners.kstep
+    BASE_POS_CAP,
+    DRIVES,  # noqa: F401
+    STATE_ERR_CAP,
+    ObsScales,
+    _obs_kstep,  # noqa: F401
+    _obs_rollout,  # noqa: F401
+    _safe_rollout,  # noqa: F401
+    capped,
+    kstep_errors,
+    obs_scales,
+    state_scales,
+    true_windows,
+)
+from learners.paired import paired_bootstrap
+from learners.physics_eval import (  # re-exported: the physics checks live in learners.physics_eval
+    OOD_POSES,  # noqa: F401
+    exact_structure_check,
+    mass_errors_at,  # noqa: F401
+    ood_mass_checks,
+    ood_states,  # noqa: F401
+    physics_checks,
+)
 from learners.registry import EVAL_VARIANTS as VARIANTS
-from learners.registry import LNN_FULL, OBS_VARIANTS
+from learners.registry import LNN_FULL, OBS_VARIANTS, input_of
 from learners.store import MANIFEST_FILE, load_checkpoint, versions
 from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse
 from pipeline.errors import UserError
 from pipeline.runfolder import rewrite_deprecated, sub
-from pipeline.sim.frames import window_to_start_frame, wrap_angle
 from schemas.manifest import CheckpointManifest
 
 
@@ -77,7 +92,7 @@ class EvalConfig:
     """Seeds to evaluate (default: every seed found)."""
     out: Path | None = None
     """Output directory: JSON, CSV, PNG (default ``<run>/eval``)."""
-    horizons: tuple[int, ...] = (1, 5, 10, 25, 50)
+    horizons: tuple[int, ...] = (1, 5, 10, 25, 50, 100)
     """Open-loop horizons k."""
     max_windows: int = 256
     """Test windows per evaluation (evenly spread)."""
@@ -103,6 +118,17 @@ class EvalConfig:
     """Which collectors of the archive to evaluate on (``--collectors`` / ``--exclude-collectors``)."""
     exact_structure: bool = True
     """Also check how well MuJoCo's own M, c, g with F = 0 explain the test accelerations."""
+    budget_roots: tuple[str, ...] = ()
+    """More checkpoint roots as ``LABEL=ROOT`` (e.g. ``3000=ckpt_3000``: the same variants at another step
+    budget); their models are named ``<variant>#<LABEL>`` and compared on the same windows."""
+    reference: str = "bnn_act"
+    """Variant every other model is paired against (the episode-bootstrap CIs of ``paired``), at every
+    budget it has."""
+    actuator_drive: bool = True
+    """Also score every torque-fed full-state model driven by the PD actuator at its own predicted state
+    (``<variant>@actuator``; the planner's use), beside the open-loop logged-torque score."""
+    n_boot: int = 2000
+    """Bootstrap replicates of the paired comparison."""
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -146,186 +172,6 @@ def main_checkpoints(found: list[Found], seeds: tuple[int, ...] | None) -> dict[
         if key not in best or f.version > best[key].version:
             best[key] = f
     return best
-
-
-# ----------------------------------------------------------------------------- k-step
-
-
-def _safe_rollout(model: Any, q0: torch.Tensor, qd0: torch.Tensor,
-                  u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``model.rollout`` that turns failures / blow-ups into NaN rows. u (B, H, n_u) -> (B, H, n_q) x2."""
-    B, H = u.shape[:2]
-    qs = q0.new_full((B, H, q0.shape[1]), float("nan"))
-    qds = qs.clone()
-    q, qd = q0, qd0
-    alive = torch.ones(B, dtype=torch.bool)
-    for t in range(H):
-        if not alive.any():
-            break
-        idx = torch.nonzero(alive).squeeze(1)
-        try:
-            qn, qdn = model.step(q[idx], qd[idx], u[idx, t])
-        except RuntimeError:  # e.g. a failed Cholesky on a non-finite M
-            break
-        ok = torch.isfinite(qn).all(1) & torch.isfinite(qdn).all(1)
-        ok &= (qn.abs().amax(1) < 1e3) & (qdn.abs().amax(1) < 1e3)
-        keep = idx[ok]
-        qs[keep, t], qds[keep, t] = qn[ok], qdn[ok]
-        alive[idx[~ok]] = False
-        q, qd = q.clone(), qd.clone()
-        q[keep], qd[keep] = qn[ok], qdn[ok]
-    return qs, qds
-
-
-def true_windows(ds: OfflineDataset, horizon: int, max_windows: int) -> dict[str, torch.Tensor]:
-    """Test windows in the heading frame of their first state.
-
-    Returns dict with ``q, qd`` Shape (W, horizon+1, 18) (index 0 = start state), ``u`` (W, horizon, 12),
-    ``com`` (W, horizon+1, 12), ``context`` (W, horizon, 36), the logged observations ``obs``
-    (W, horizon+1, n_obs) (body-frame quantities: no frame change) and actions ``action`` (W, horizon, 12).
-    """
-    w = ds.windows("test", horizon, stride=max(1, horizon // 2), max_windows=max_windows)
-    ws = torch.cat([w["world_state"][:, :1], w["next", "world_state"]], dim=1).double()
-    qw, qdw = split_state(ws)
-    q, qd = window_to_start_frame(qw, qdw)
-    from pipeline.sim.frames import com_canonical
-
-    com = torch.as_tensor(com_canonical(q.numpy(), qd.numpy()))
-    obs = torch.cat([w["observation"][:, :1], w["next", "observation"]], dim=1).double()
-    return {"q": q, "qd": qd, "u": w["torque"].double(), "com": com, "context": com_context(w).double(),
-            "obs": obs, "action": w["action"].double()}
-
-
-@dataclass(frozen=True)
-class ObsScales:
-    """How ``obs_err`` is measured: the dynamic observation columns and their training-split scales."""
-
-    layout: Any
-    """The :class:`learners.obs_space.ObsLayout` of the archive."""
-    obs_std: torch.Tensor
-    """Shape (D,): std of each dynamic column over the training split (the k-step ``obs_err`` unit)."""
-    dobs_std: torch.Tensor
-    """Shape (D,): std of each dynamic column's one-step change (the one-step ``obs`` error unit)."""
-
-
-def obs_scales(ds: OfflineDataset) -> ObsScales:
-    """The archive's observation layout (checked against the logged states) and the scales of its
-    dynamic columns on the training split."""
-    from learners.models.base import _std_floor
-    from learners.obs_space import infer_layout
-
-    tr = ds.split("train")
-    lay = infer_layout(tr["observation"][:4096], tr["state"][:4096])
-    idx = list(lay.dynamic)
-    o, on = tr["observation"].double()[:, idx], tr["next", "observation"].double()[:, idx]
-    return ObsScales(lay, _std_floor(o.std(0)), _std_floor((on - o).std(0)))
-
-
-def _obs_rollout(model: Any, obs: torch.Tensor, action: torch.Tensor, exo: tuple[int, ...]) -> torch.Tensor:
-    """``bnn_obs`` open loop from ``obs[:, 0]`` with the logged actions; the exogenous columns (command,
-    gait clock) are fed from the log after every step. A row that turns non-finite or > 1e3 is NaN
-    from then on. obs (W, H+1, n_obs), action (W, H, 12) -> (W, H, n_obs)."""
-    W, H = action.shape[:2]
-    out = obs.new_full((W, H, obs.shape[2]), float("nan"))
-    o = obs[:, 0]
-    alive = torch.ones(W, dtype=torch.bool)
-    cols = list(exo)
-    for t in range(H):
-        o = model(o, action[:, t]).clone()
-        o[:, cols] = obs[:, t + 1, cols]
-        alive &= torch.isfinite(o).all(1) & (o.abs().amax(1) < 1e3)
-        out[alive, t] = o[alive]
-        o = torch.where(alive.unsqueeze(1), o, obs[:, t + 1])  # dead rows: keep the arithmetic finite
-    return out
-
-
-def state_scales(ds: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-coordinate scales of ``state_err``: the training split's state stds; x, y and yaw are 0 at
-    every canonical start state, so they use 10 x their one-step delta std (the spread of a 10-step
-    displacement). Shapes (18,), (18,)."""
-    q_std = ds.stats["q_std"].clone()
-    idx = [0, 1, 5]
-    q_std[idx] = ds.stats["dq_std"][idx] * 10
-    return q_std, ds.stats["qd_std"].clone()
-
-
-def kstep_errors(model: Any, variant: str, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
-                 q_std: torch.Tensor, qd_std: torch.Tensor, obs: ObsScales | None = None) -> list[dict[str, float]]:
-    """Errors at each k in ``horizons`` (rows with k, base_pos_err, base_rot_err, joint_rmse, state_err,
-    diverged, and with ``obs`` also ``obs_err``: the RMS over the dynamic observation columns of
-    ``(pred - logged) / obs_std``, state models through :func:`learners.obs_space.obs_from_state`).
-    ``bnn_obs`` has only ``joint_rmse`` (its joint columns are the joint angles minus nominal) and
-    ``obs_err``."""
-    model = model.double()
-    if variant in OBS_VARIANTS:
-        return _obs_kstep(model, win, horizons, obs)
-    with torch.no_grad():
-        if variant == "lnn_com":
-            x = win["com"]
-            pq, pqd = _safe_rollout(model, x[:, 0, :6], x[:, 0, 6:], win["context"])
-            tq, tqd = x[:, 1:, :6], x[:, 1:, 6:]
-        else:
-            pq, pqd = _safe_rollout(model, win["q"][:, 0], win["qd"][:, 0], win["u"])
-            tq, tqd = win["q"][:, 1:], win["qd"][:, 1:]
-    rows = []
-    for k in horizons:
-        if k > pq.shape[1]:
-            continue
-        a, b, ad, bd = pq[:, k - 1], tq[:, k - 1], pqd[:, k - 1], tqd[:, k - 1]
-        ok = torch.isfinite(a).all(1) & torch.isfinite(ad).all(1)
-        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok))}
-        if ok.any():
-            a, b, ad, bd = a[ok], b[ok], ad[ok], bd[ok]
-            row["base_pos_err"] = float((a[:, :3] - b[:, :3]).norm(dim=1).mean())
-            rot = torch.as_tensor(wrap_angle((a[:, 3:6] - b[:, 3:6]).numpy()))
-            row["base_rot_err"] = float(rot.norm(dim=1).mean())
-            if variant == "lnn_com":
-                row["joint_rmse"] = row["state_err"] = float("nan")
-            else:
-                row["joint_rmse"] = float((a[:, 6:] - b[:, 6:]).square().mean().sqrt())
-                dq = a - b
-                dq[:, 5] = torch.as_tensor(wrap_angle(dq[:, 5].numpy()))
-                z = torch.cat([dq / q_std.double(), (ad - bd) / qd_std.double()], 1)
-                row["state_err"] = float(z.square().mean().sqrt())
-            if obs is not None:
-                row["obs_err"] = float("nan")
-                if variant != "lnn_com":
-                    from learners.obs_space import obs_from_state
-
-                    true_o = win["obs"][:, k][ok][:, list(obs.layout.dynamic)]
-                    z = (obs_from_state(a, ad, obs.layout) - true_o) / obs.obs_std
-                    row["obs_err"] = float(z.square().mean().sqrt())
-        else:
-            row.update(base_pos_err=float("nan"), base_rot_err=float("nan"), joint_rmse=float("nan"),
-                       state_err=float("nan"))
-            if obs is not None:
-                row["obs_err"] = float("nan")
-        rows.append(row)
-    return rows
-
-
-def _obs_kstep(model: Any, win: dict[str, torch.Tensor], horizons: tuple[int, ...],
-               obs: ObsScales | None) -> list[dict[str, float]]:
-    """:func:`kstep_errors` of an observation model (``bnn_obs``)."""
-    if obs is None:
-        raise ValueError("an observation model needs the observation scales (obs_scales)")
-    with torch.no_grad():
-        pred = _obs_rollout(model, win["obs"], win["action"], obs.layout.exogenous)
-    idx = list(obs.layout.dynamic)
-    rows = []
-    for k in horizons:
-        if k > pred.shape[1]:
-            continue
-        p, t = pred[:, k - 1], win["obs"][:, k]
-        ok = torch.isfinite(p).all(1)
-        row: dict[str, float] = {"k": float(k), "diverged": float((~ok).float().mean()), "windows": float(len(ok)),
-                                 "base_pos_err": float("nan"), "base_rot_err": float("nan"),
-                                 "state_err": float("nan"), "joint_rmse": float("nan"), "obs_err": float("nan")}
-        if ok.any():
-            row["joint_rmse"] = float((p[ok][:, :12] - t[ok][:, :12]).square().mean().sqrt())
-            row["obs_err"] = float(((p[ok][:, idx] - t[ok][:, idx]) / obs.obs_std).square().mean().sqrt())
-        rows.append(row)
-    return rows
 
 
 @torch.no_grad()
@@ -372,187 +218,6 @@ def one_step_error(model: Any, variant: str, ds: OfflineDataset, split: str = "t
     return float(err.mean())
 
 
-# ----------------------------------------------------------------------------- physics
-
-
-def physics_checks(model: Any, ds: OfflineDataset, n_states: int) -> dict[str, float]:
-    """Mass-matrix error, SPD share and energy balance of a full-state LNN on test states
-    (``n_states`` >= 1)."""
-    import mujoco
-
-    if n_states < 1:
-        raise UserError(f"physics checks need at least one test state, got {n_states}")
-
-    from pipeline.sim.scene import build_model
-    from pipeline.sim.state import mass_matrix_q, q_to_qpos, qd_to_qvel
-
-    td = ds.split("test")
-    n = int(td.batch_size[0])
-    td = td[torch.linspace(0, n - 1, min(n, n_states)).round().long()]
-    q, qd = split_state(td["state"].double())
-    qn, qdn = split_state(td["next", "state"].double())
-    mj = build_model()
-    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
-    data = mujoco.MjData(mj)
-    m_true, e0, e1 = [], [], []
-    for i in range(len(q)):
-        data.qpos[:] = q_to_qpos(q[i].numpy())
-        data.qvel[:] = qd_to_qvel(q[i].numpy(), qd[i].numpy())
-        m_true.append(mass_matrix_q(mj, data))
-        mujoco.mj_forward(mj, data)
-        e0.append(float(data.energy.sum()))
-        data.qpos[:] = q_to_qpos(qn[i].numpy())
-        data.qvel[:] = qd_to_qvel(qn[i].numpy(), qdn[i].numpy())
-        mujoco.mj_forward(mj, data)
-        e1.append(float(data.energy.sum()))
-    M_true = torch.as_tensor(np.stack(m_true))
-    model = model.double()
-    with torch.no_grad():
-        M = model.mass_matrix(q)
-        eig = torch.linalg.eigvalsh(M)
-        rel = (M - M_true).flatten(1).norm(dim=1) / M_true.flatten(1).norm(dim=1)
-        rel_j = (M[:, 6:, 6:] - M_true[:, 6:, 6:]).flatten(1).norm(dim=1) / M_true[:, 6:, 6:].flatten(1).norm(dim=1)
-        de_model = model.energy(qn, qdn) - model.energy(q, qd)
-    work = (td["torque"].double() * (qd[:, 6:] + qdn[:, 6:]) / 2).sum(1) * ds.dt
-    de_true = torch.as_tensor(e1) - torch.as_tensor(e0)
-
-    def corr(a: torch.Tensor, b: torch.Tensor) -> float:
-        a, b = a - a.mean(), b - b.mean()
-        d = float(a.norm() * b.norm())
-        return float((a * b).sum()) / d if d > 0 else float("nan")
-
-    from learners.models.go1_physics import nominal_mass_matrix
-
-    M0 = torch.as_tensor(nominal_mass_matrix()).expand_as(M_true)
-    rel0 = (M0 - M_true).flatten(1).norm(dim=1) / M_true.flatten(1).norm(dim=1)
-    rel0_j = ((M0[:, 6:, 6:] - M_true[:, 6:, 6:]).flatten(1).norm(dim=1)
-              / M_true[:, 6:, 6:].flatten(1).norm(dim=1))
-    return {
-        "mass_rel_frob": float(rel.mean()),
-        "mass_rel_frob_joints": float(rel_j.mean()),
-        "prior_rel_frob": float(rel0.mean()),
-        "prior_rel_frob_joints": float(rel0_j.mean()),
-        "spd_fraction": float((eig[:, 0] > 0).double().mean()),
-        "min_eig": float(eig[:, 0].min()),
-        "energy_residual_rms": float((de_model - work).square().mean().sqrt()),
-        "energy_corr": corr(de_model, work),
-        "true_energy_residual_rms": float((de_true - work).square().mean().sqrt()),
-        "true_energy_corr": corr(de_true, work),
-        "work_rms": float(work.square().mean().sqrt()),
-        "states": float(len(q)),
-    }
-
-
-#: out-of-distribution configurations for the M(q) check: name -> (joint offset from nominal (12,),
-#: base z, roll); small random perturbations are added per state (see :func:`ood_states`)
-OOD_POSES: dict[str, tuple[tuple[float, ...], float, float]] = {
-    "crouched": ((0.0, 0.5, -0.7) * 4, 0.17, 0.0),
-    "leg_lifted": ((0.0, -0.6, 0.9) + (0.0,) * 9, 0.27, 0.0),
-    "large_roll": ((0.0,) * 12, 0.27, 0.5),
-}
-
-
-def ood_states(n_per_pose: int = 16, seed: int = 0) -> dict[str, np.ndarray]:
-    """Configurations outside an expert walking data set, Shape (n_per_pose, 18) per pose name, in the
-    heading frame (x = y = yaw = 0): deep crouch, front-left leg lifted high, 0.5 rad roll; each with
-    N(0, 0.05) rad joint noise."""
-    from pipeline.sim import go1_constants as go1
-
-    rng = np.random.default_rng(seed)
-    out = {}
-    for name, (dj, z, roll) in OOD_POSES.items():
-        q = np.zeros((n_per_pose, 18))
-        q[:, 2], q[:, 3] = z, roll
-        q[:, 6:] = go1.NOMINAL_JOINTS + np.asarray(dj) + rng.normal(0, 0.05, (n_per_pose, 12))
-        out[name] = q
-    return out
-
-
-def mass_errors_at(model: Any, q: np.ndarray) -> dict[str, float]:
-    """Relative Frobenius error of the learned M against MuJoCo's at configurations q Shape (N, 18):
-    whole matrix, joint block, and the same for the nominal-pose prior M0 as a reference."""
-    from learners.models.go1_physics import mass_matrix_at, nominal_mass_matrix
-
-    M_true = torch.as_tensor(np.stack([mass_matrix_at(x) for x in q]))
-    with torch.no_grad():
-        M = model.double().mass_matrix(torch.as_tensor(q))
-    M0 = torch.as_tensor(nominal_mass_matrix()).expand_as(M_true)
-
-    def rel(a: torch.Tensor, b: torch.Tensor) -> float:
-        return float(((a - b).flatten(1).norm(dim=1) / b.flatten(1).norm(dim=1)).mean())
-
-    return {"mass_rel_frob": rel(M, M_true), "mass_rel_frob_joints": rel(M[:, 6:, 6:], M_true[:, 6:, 6:]),
-            "prior_rel_frob": rel(M0, M_true), "prior_rel_frob_joints": rel(M0[:, 6:, 6:], M_true[:, 6:, 6:])}
-
-
-def ood_mass_checks(model: Any, n_per_pose: int = 16) -> dict[str, float]:
-    """:func:`mass_errors_at` at each of :data:`OOD_POSES` (keys ``ood_<pose>_<metric>``)."""
-    out = {}
-    for name, q in ood_states(n_per_pose).items():
-        for k, v in mass_errors_at(model, q).items():
-            out[f"ood_{name}_{k}"] = v
-    return out
-
-
-def exact_structure_check(ds: OfflineDataset, n_states: int = 2000) -> dict[str, float]:
-    """Can the contact-free Lagrangian structure represent the data? MuJoCo's own ``M, c, g`` in
-    our coordinates with ``F = 0``: ``qdd = M_q^-1 (B u - (c + g)_q)`` at test states, against the
-    measured accelerations (MuJoCo's ``qacc`` at the step start, converted, and the finite difference
-    ``(qd_next - qd)/dt`` of the interval whose mean torque is logged). Reports R^2 (1 - SSE/SST,
-    pooled over coordinates after dividing each by its std) on joints and base, also with MuJoCo's
-    joint damping added to F (the only non-contact passive force of the model), and the share of
-    states with at least one foot in contact when the archive logs it.
-
-    Uses ``(c + g)_q = T^T (M Tdot qd + qfrc_bias)``, ``M_q = T^T M T`` (``qvel = T qd``).
-    """
-    import mujoco
-
-    from pipeline.sim.scene import build_model
-    from pipeline.sim.state import body_rate_matrix_dot, q_to_qpos, qd_to_qvel, velocity_map
-
-    td = ds.split("test")
-    n = int(td.batch_size[0])
-    td = td[torch.linspace(0, n - 1, min(n, n_states)).round().long()]
-    q, qd = (x.numpy() for x in split_state(td["state"].double()))
-    _qn, qdn = (x.numpy() for x in split_state(td["next", "state"].double()))
-    tau = td["torque"].double().numpy()
-    qdd_meas = td["qdd"].double().numpy()
-    qdd_fd = (qdn - qd) / ds.dt
-    mj = build_model()
-    data = mujoco.MjData(mj)
-    pred, pred_damped = np.zeros_like(q), np.zeros_like(q)
-    full = np.zeros((mj.nv, mj.nv))
-    for i in range(len(q)):
-        data.qpos[:] = q_to_qpos(q[i])
-        data.qvel[:] = qd_to_qvel(q[i], qd[i])
-        mujoco.mj_forward(mj, data)
-        mujoco.mj_fullM(mj, data, full)
-        T = velocity_map(q[i])
-        tdot_qd = np.zeros(18)
-        tdot_qd[3:6] = body_rate_matrix_dot(q[i, 3:6], qd[i, 3:6]) @ qd[i, 3:6]
-        Mq = T.T @ full @ T
-        cg = T.T @ (full @ tdot_qd + data.qfrc_bias)
-        rhs = -cg
-        rhs[6:] += tau[i]
-        pred[i] = np.linalg.solve(Mq, rhs)
-        damp = np.zeros(18)
-        damp[6:] = -mj.dof_damping[6:] * qd[i, 6:]
-        pred_damped[i] = np.linalg.solve(Mq, rhs + damp)
-
-    def r2(p: np.ndarray, y: np.ndarray, cols: slice) -> float:
-        sd = y[:, cols].std(0)
-        sd[sd == 0] = 1.0
-        e, c = (p[:, cols] - y[:, cols]) / sd, (y[:, cols] - y[:, cols].mean(0)) / sd
-        return float(1 - (e**2).sum() / (c**2).sum())
-
-    out = {"states": float(len(q))}
-    for tag, y in (("qacc", qdd_meas), ("fd", qdd_fd)):
-        for part, cols in (("joints", slice(6, 18)), ("base", slice(0, 6))):
-            out[f"r2_{part}_{tag}"] = r2(pred, y, cols)
-            out[f"r2_{part}_{tag}_damped"] = r2(pred_damped, y, cols)
-    return out
-
-
 # ----------------------------------------------------------------------------- sample efficiency
 
 
@@ -589,226 +254,71 @@ def sample_efficiency(cfg: EvalConfig, found: list[Found], seeds: list[int], ful
                     tr.run(cfg.se_steps, progress=False)
                     model, source = task.model.cpu().eval(), f"trained {cfg.se_steps} steps"
                 k = min(25, int(win["u"].shape[1]))
-                kk = kstep_errors(model, v, win, (k,), q_std, qd_std, obs)
+                k2 = min(50, int(win["u"].shape[1]))
+                kk = {int(r["k"]): r for r in kstep_errors(model, v, win, (k, k2), q_std, qd_std, obs)}
+                nan = float("nan")
                 rows.append({"variant": v, "seed": seed, "n_train": size, "source": source,
                              "test_one_step_err": one_step_error(model, v, full), "k": k,
-                             "state_err_k": kk[0]["state_err"], "base_pos_err_k": kk[0]["base_pos_err"]})
+                             "state_err_k": kk[k].get("state_err_mean", nan),
+                             "state_err_k_median": kk[k].get("state_err_median", nan),
+                             "diverged_k": kk[k]["diverged"], "base_pos_err_k": kk[k].get("base_pos_err_mean", nan),
+                             "k2": k2, "state_err_k2": kk[k2].get("state_err_mean", nan)})
                 if obs is not None:
                     rows[-1]["test_one_step_obs_err"] = one_step_obs_error(model, v, full, obs)
-                    rows[-1]["obs_err_k"] = kk[0]["obs_err"]
+                    rows[-1]["obs_err_k"] = kk[k]["obs_err"]
                 print(json.dumps({"sample_efficiency": rows[-1]}), file=sys.stderr, flush=True)
     return rows
 
 
-# ----------------------------------------------------------------------------- output
-
-
-def _read_curve(path: Path) -> list[dict[str, float]]:
-    f = path / "metrics.csv"
-    if not f.is_file():
-        return []
-    with open(f) as fh:
-        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(fh)]
-
-
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    if not rows:
-        return
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-
-
-def _mean(xs: list[float]) -> float:
-    xs = [x for x in xs if x is not None and math.isfinite(x)]
-    return float(np.mean(xs)) if xs else float("nan")
-
-
-def _logy(ax: Any) -> None:
-    """Log y-axis when the axis holds positive data (an all-NaN panel stays linear)."""
-    ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), float) if math.isfinite(y) and y > 0]
-    if ys:
-        ax.set_yscale("log")
-
-
-def _figures(out: Path, curves: dict[tuple[str, int], list[dict[str, float]]], kstep: list[dict[str, Any]],
-             se: list[dict[str, Any]]) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    made = []
-    colors: dict[str, Any] = {}
-
-    def color(v: str) -> Any:
-        if v not in colors:
-            colors[v] = f"C{len(colors)}"
-        return colors[v]
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for (v, s), rows in sorted(curves.items()):
-        it = [r["iteration"] for r in rows if r.get("val_loss_norm", 0) > 0]
-        y = [r["val_loss_norm"] for r in rows if r.get("val_loss_norm", 0) > 0]
-        if it:
-            ax.plot(it, y, color=color(v), alpha=0.8, label=v if s == min(ss for vv, ss in curves if vv == v) else None)
-    _logy(ax)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("normalised validation dynamics loss")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "loss_curves.png", dpi=120)
-    plt.close(fig)
-    made.append("loss_curves.png")
-
-    with_obs = any("obs_err" in r for r in kstep)
-    metrics = ("base_pos_err", "base_rot_err", "state_err", *(("obs_err",) if with_obs else ()))
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.4 * len(metrics), 4))
-    for metric, ax in zip(metrics, axes):
-        by: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
-        for r in kstep:
-            by[r["variant"]][r["k"]].append(r.get(metric, float("nan")))
-        for v, d in by.items():
-            ks = sorted(d)
-            ys = [_mean(d[k]) for k in ks]
-            if any(math.isfinite(y) for y in ys):
-                ax.plot(ks, ys, "o-", color=color(v), label=v)
-        ax.set_xlabel("k (steps)")
-        ax.set_ylabel(metric)
-        _logy(ax)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(out / "kstep_error.png", dpi=120)
-    plt.close(fig)
-    made.append("kstep_error.png")
-
-    if se:
-        se_metrics = ("test_one_step_err", "state_err_k",
-                      *(("test_one_step_obs_err", "obs_err_k") if any("obs_err_k" in r for r in se) else ()))
-        fig, axes = plt.subplots(1, len(se_metrics), figsize=(5 * len(se_metrics), 4))
-        for metric, ax in zip(se_metrics, axes):
-            by2: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
-            for r in se:
-                by2[r["variant"]][r["n_train"]].append(r.get(metric, float("nan")))
-            for v, d in by2.items():
-                ns = sorted(d)
-                ax.plot(ns, [_mean(d[n]) for n in ns], "o-", color=color(v), label=v)
-            ax.set_xscale("log")
-            _logy(ax)
-            ax.set_xlabel("training transitions")
-            ax.set_ylabel(metric)
-            ax.grid(True, which="both", alpha=0.3)
-        axes[0].legend()
-        fig.tight_layout()
-        fig.savefig(out / "sample_efficiency.png", dpi=120)
-        plt.close(fig)
-        made.append("sample_efficiency.png")
-    return made
-
-
-def _mean_std(xs: list[float]) -> dict[str, float]:
-    """Mean and std (ddof 0) over the finite values, and how many there were."""
-    ys = [x for x in xs if x is not None and math.isfinite(x)]
-    return {"mean": float(np.mean(ys)) if ys else float("nan"), "std": float(np.std(ys)) if ys else float("nan"),
-            "n": float(len(ys))}
-
-
-def summarise(kstep: list[dict[str, Any]], physics: list[dict[str, Any]],
-              se: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean +- std over seeds: k-step metrics per (variant, k), physics metrics per variant, sample
-    efficiency per (variant, n_train)."""
-    out: dict[str, Any] = {"kstep": {}, "physics": {}, "sample_efficiency": {}}
-    for r in kstep:
-        key = f"{r['variant']}/k{int(r['k'])}"
-        if key in out["kstep"]:
-            continue
-        rows = [x for x in kstep if x["variant"] == r["variant"] and x["k"] == r["k"]]
-        out["kstep"][key] = {m: _mean_std([x.get(m, float("nan")) for x in rows])
-                             for m in ("state_err", "base_pos_err", "base_rot_err", "joint_rmse", "diverged",
-                                       "obs_err")}
-    for v in sorted({r["variant"] for r in physics}):
-        rows = [x for x in physics if x["variant"] == v]
-        keys = [k for k in rows[0] if k not in ("variant", "seed", "version")]
-        out["physics"][v] = {k: _mean_std([x.get(k, float("nan")) for x in rows]) for k in keys}
-    for r in se:
-        key = f"{r['variant']}/{r['n_train']}"
-        if key in out["sample_efficiency"]:
-            continue
-        rows = [x for x in se if x["variant"] == r["variant"] and x["n_train"] == r["n_train"]]
-        out["sample_efficiency"][key] = {m: _mean_std([x.get(m, float("nan")) for x in rows])
-                                         for m in ("test_one_step_err", "state_err_k", "test_one_step_obs_err",
-                                                   "obs_err_k")}
+def _roots(cfg: EvalConfig) -> list[tuple[str, Path]]:
+    """``[("", main root), (label, root), ...]`` from ``--checkpoints`` and ``--budget-roots``."""
+    out: list[tuple[str, Path]] = [("", Path(cfg.checkpoints or "."))]
+    for item in cfg.budget_roots:
+        label, sep, root = item.partition("=")
+        if not sep or not label or not root or "#" in label or "@" in label:
+            raise UserError(f"--budget-roots takes LABEL=ROOT (label without # or @), got {item!r}")
+        if not Path(root).is_dir():
+            raise FileNotFoundError(f"no checkpoint root at {root} (--budget-roots {item})")
+        out.append((label, Path(root)))
     return out
 
 
-def _claims(kstep: list[dict[str, Any]], se: list[dict[str, Any]],
-            physics: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """The paper's / the issue's claims checked against the numbers (means over seeds)."""
-    def at(v: str, k: int, metric: str) -> float:
-        return _mean([r.get(metric, float("nan")) for r in kstep if r["variant"] == v and r["k"] == k])
+def model_name(variant: str, budget: str = "", drive: str = "input") -> str:
+    """How a scored model is named in ``eval.json``: ``<variant>[#<budget>][@actuator]``."""
+    return variant + (f"#{budget}" if budget else "") + ("@actuator" if drive == "actuator" else "")
 
-    out: dict[str, Any] = {}
-    b, f = at("bnn", 25, "state_err"), at("lnn_fd", 25, "state_err")
-    if math.isfinite(b) and math.isfinite(f) and b > 0:
-        red = 1 - f / b
-        out["lnn_fd_vs_bnn_25_step"] = {"bnn_state_err": b, "lnn_fd_state_err": f, "reduction": red,
-                                         "claim": ">= 0.40", "holds": bool(red >= 0.4)}
-        bp, fp = at("bnn", 25, "base_pos_err"), at("lnn_fd", 25, "base_pos_err")
-        out["lnn_fd_vs_bnn_25_step"]["base_pos_reduction"] = 1 - fp / bp if bp > 0 else float("nan")
-    variants = sorted({r["variant"] for r in kstep})
-    if math.isfinite(b) and b > 0:
-        out["vs_bnn_25_step"] = {v: {"state_err": at(v, 25, "state_err"), "ratio_to_bnn": at(v, 25, "state_err") / b,
-                                     "diverged": at(v, 25, "diverged")} for v in variants}
-    m_err = _mean([r.get("mass_rel_frob", float("nan")) for r in (physics or []) if r["variant"] == "lnn_fd"])
-    if math.isfinite(b) and math.isfinite(f) and b > 0:
-        out["lnn_fd_within_10pct_of_bnn_and_M_err"] = {
-            "ratio_to_bnn": f / b, "mass_rel_frob": m_err, "claim": "ratio <= 1.10 and M error <= 0.5",
-            "holds": bool(f / b <= 1.1 and math.isfinite(m_err) and m_err <= 0.5)}
-    c = at("lnn_contact", 25, "state_err")
-    if math.isfinite(b) and math.isfinite(c) and b > 0:
-        out["lnn_contact_vs_bnn_25_step"] = {"bnn_state_err": b, "lnn_contact_state_err": c, "reduction": 1 - c / b,
-                                              "claim": ">= 0.40 (the paper's claim, the moonshot)",
-                                              "holds": bool(1 - c / b >= 0.4)}
-    obs_ks = sorted({int(r["k"]) for r in kstep if r["variant"] == "bnn_obs"})
-    if obs_ks and any(r["variant"] == "bnn" for r in kstep):
-        out["bnn_obs_vs_bnn_on_observation"] = {
-            "metric": "obs_err: RMS over the dynamic observation columns of (pred - logged)/std, both models",
-            **{f"k{k}": {"bnn": at("bnn", k, "obs_err"), "bnn_obs": at("bnn_obs", k, "obs_err"),
-                         "ratio_bnn_obs_to_bnn": at("bnn_obs", k, "obs_err") / at("bnn", k, "obs_err"),
-                         "bnn_obs_diverged": at("bnn_obs", k, "diverged")} for k in obs_ks}}
-    ids = [r for r in kstep if r["variant"] == "lnn_id" and r["k"] == 25]
-    if ids:
-        bounded = [1 - r["diverged"] for r in ids]
-        out["lnn_id_bounded_25_step"] = {"bounded_fraction_mean": float(np.mean(bounded)),
-                                         "bounded_fraction_min": float(np.min(bounded)), "claim": ">= 0.95",
-                                         "holds": bool(np.min(bounded) >= 0.95)}
-    if se:
-        def err(v: str, n: int, metric: str = "test_one_step_err") -> float:
-            return _mean([r.get(metric, float("nan")) for r in se if r["variant"] == v and r["n_train"] == n])
 
-        ns = sorted({r["n_train"] for r in se})
-        n_max = ns[-1]
-        target = err("bnn", n_max)
-        smaller = [n for n in ns if n <= n_max / 10]
-        if smaller and math.isfinite(target):
-            n10 = smaller[-1]
-            e10 = err("lnn_fd", n10)
-            out["lnn_fd_tenth_data"] = {"bnn_n": n_max, "bnn_err": target, "lnn_fd_n": n10, "lnn_fd_err": e10,
-                                        "holds": bool(math.isfinite(e10) and e10 <= target)}
-        reach: dict[str, Any] = {}
-        for metric in ("test_one_step_err", "state_err_k", "test_one_step_obs_err", "obs_err_k"):
-            t = err("bnn", n_max, metric)
-            reach[metric] = {"bnn_full_data": t, **{
-                v: next((n for n in ns if err(v, n, metric) <= t), None)
-                for v in sorted({r["variant"] for r in se})}}
-        out["smallest_n_reaching_bnn_full_data"] = reach
-    return out
+def drives_for(variant: str, actuator_drive: bool = True) -> tuple[str, ...]:
+    """The drives a variant is scored under: its registered input, plus the actuator in the loop for the
+    torque-fed full-state models."""
+    if actuator_drive and variant not in OBS_VARIANTS and variant != "lnn_com" and input_of(variant) == "torque":
+        return ("input", "actuator")
+    return ("input",)
+
+
+def paired_table(per_window: dict[str, dict[int, dict[int, np.ndarray]]], episode: np.ndarray, reference: str,
+                 n_boot: int = 2000) -> list[dict[str, Any]]:
+    """Every scored model against every budget of ``reference`` at every k: :func:`learners.paired.paired_bootstrap`
+    of the capped per-window ``state_err`` (mean over each model's seeds), ``a`` the model, ``b`` the reference.
+
+    Args:
+        per_window: model name -> seed -> k -> Shape (W,) capped per-window state errors.
+        episode: Shape (W,) test episode of each window.
+    """
+    refs = [m for m in per_window if m.split("#")[0] == reference]
+    rows = []
+    for ref in refs:
+        for m in per_window:
+            if m == ref:
+                continue
+            ks = sorted(set.intersection(*(set(d) for d in per_window[m].values()),
+                                         *(set(d) for d in per_window[ref].values())))
+            for k in ks:
+                a = np.stack([d[k] for d in per_window[m].values()])
+                b = np.stack([d[k] for d in per_window[ref].values()])
+                rows.append({"a": m, "b": ref, "k": k, "seeds_a": len(a), "seeds_b": len(b),
+                             **paired_bootstrap(a, b, episode, n_boot=n_boot, seed=k)})
+    return rows
 
 
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
@@ -823,15 +333,22 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     check_device(cfg.device)
     if not Path(cfg.checkpoints).is_dir():
         raise FileNotFoundError(f"no checkpoint root at {cfg.checkpoints}; train with `loco learn {cfg.archive} --all`")
+    roots = _roots(cfg)
     found = discover(cfg.checkpoints, cfg.variants)
     chosen = main_checkpoints(found, cfg.seeds)
-    if not chosen and not cfg.sample_efficiency:  # nothing at all: the one error line, no warnings before it
+    scored: dict[tuple[str, int], tuple[str, str, Found]] = {}  # (name, seed) -> (variant, budget, checkpoint)
+    for label, root in roots:
+        at_root = chosen if not label else main_checkpoints(discover(root, cfg.variants), cfg.seeds)
+        for (v, seed), f in at_root.items():
+            scored[(model_name(v, label), seed)] = (v, label, f)
+    if not scored and not cfg.sample_efficiency:  # nothing at all: the one error line, no warnings before it
         raise UserError(f"no full-data checkpoints of {', '.join(cfg.variants)} under {cfg.checkpoints}")
     for v in cfg.variants:  # requested but absent: one line each, never a silent skip
         if not any(cv == v for cv, _ in chosen):
             print(f"loco eval-dynamics: warning: no full-data {v} checkpoint under {cfg.checkpoints}; {v} skipped "
                   f"(train it with `loco learn {cfg.archive} --variant {v}`)", file=sys.stderr, flush=True)
-    split_cfg = next(iter(chosen.values())).manifest.config.get("split", {}) if chosen else {}
+    first = next(iter(scored.values()))[2] if scored else None
+    split_cfg = first.manifest.config.get("split", {}) if first is not None else {}
     ds = OfflineDataset.from_archive(cfg.archive, DatasetConfig(val_fraction=split_cfg.get("val_fraction", 0.1),
                                                                test_fraction=split_cfg.get("test_fraction", 0.1)),
                                      select=cfg.select)
@@ -848,27 +365,41 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         obs = None
         print(f"loco eval-dynamics: warning: {err}; obs_err left out", file=sys.stderr, flush=True)
 
-    kstep, physics, curves, warnings = [], [], {}, []
-    bar = tqdm(sorted(chosen.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
-    for (v, seed), f in bar:
-        bar.set_postfix_str(f"{v} seed {seed}")
+    kstep: list[dict[str, Any]] = []
+    physics: list[dict[str, Any]] = []
+    curves: dict[tuple[str, int], list[dict[str, float]]] = {}
+    warnings: list[str] = []
+    per_window: dict[str, dict[int, dict[int, np.ndarray]]] = defaultdict(dict)
+    bar = tqdm(sorted(scored.items()), desc="eval-dynamics", unit="ckpt", disable=None, dynamic_ncols=True)
+    for (name, seed), (v, label, f) in bar:
+        bar.set_postfix_str(f"{name} seed {seed}")
         if f.manifest.data_hash != ds.data_hash:
             warnings.append(f"{f.path}: trained on data {f.manifest.data_hash[:19]}, evaluating on {ds.data_hash[:19]}")
         model = load_checkpoint(f.path).build()
-        curves[(v, seed)] = _read_curve(f.path)
-        for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std, obs):
-            kstep.append({"variant": v, "seed": seed, "version": f.version, **row})
+        curves[(name, seed)] = _read_curve(f.path)
+        for drive in drives_for(v, cfg.actuator_drive):
+            pw: dict[int, dict[str, torch.Tensor]] = {}
+            m = model_name(v, label, drive)
+            for row in kstep_errors(model, v, win, cfg.horizons, q_std, qd_std, obs, drive=drive, per_window=pw):
+                kstep.append({"variant": v, "model": m, "budget": label, "drive": drive, "seed": seed,
+                              "version": f.version, **row})
+            if v not in OBS_VARIANTS and v != "lnn_com":
+                per_window[m][seed] = {k: capped(e["state_err"], STATE_ERR_CAP).numpy() for k, e in pw.items()}
         if v in LNN_FULL and cfg.physics_states > 0:
-            physics.append({"variant": v, "seed": seed, "version": f.version,
+            physics.append({"variant": v, "model": name, "seed": seed, "version": f.version,
                             **physics_checks(model, ds, cfg.physics_states), **ood_mass_checks(model)})
-        print(json.dumps({"evaluated": v, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
+        print(json.dumps({"evaluated": name, "seed": seed, "checkpoint": str(f.path)}), file=sys.stderr, flush=True)
     seeds = sorted({s for _, s in chosen}) or list(cfg.seeds or (0,))
     se = sample_efficiency(cfg, found, seeds, ds, win, q_std, qd_std, obs) if cfg.sample_efficiency else []
+    paired = paired_table(per_window, win["episode"].numpy(), cfg.reference, cfg.n_boot)
 
     _write_csv(out / "kstep.csv", kstep)
     _write_csv(out / "physics.csv", physics)
     _write_csv(out / "sample_efficiency.csv", se)
+    _write_csv(out / "paired.csv", paired)
     figures = _figures(out, curves, kstep, se)
+    main_rows = [r for r in kstep if r["model"] == r["variant"]]  # the main budget, registered input
+    main_physics = [r for r in physics if r["model"] == r["variant"]]
     result = {
         "archive": str(cfg.archive),
         "data_hash": ds.data_hash,
@@ -876,13 +407,22 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         "test_transitions": len(ds.index["test"]),
         "train_transitions": len(ds.index["train"]),
         "windows": int(win["q"].shape[0]),
-        "checkpoints": {f"{v}/seed{s}": str(f.path) for (v, s), f in sorted(chosen.items())},
+        "window_episodes": int(torch.unique(win["episode"]).numel()),
+        "protocol": {"horizons": list(cfg.horizons), "max_windows": cfg.max_windows, "window_stride": max(1, hmax // 2),
+                     "state_err_cap": STATE_ERR_CAP, "base_pos_cap": BASE_POS_CAP, "n_boot": cfg.n_boot,
+                     "reference": cfg.reference,
+                     "mean": "state_err_mean: mean over all windows, each window's state_err capped at state_err_cap, "
+                             "a diverged window counted at the cap; state_err: mean over finite windows only",
+                     "paired": "per-window capped state_err, mean over seeds; a - b; 95% percentile CI of a "
+                               "bootstrap over test episodes"},
+        "checkpoints": {f"{n}/seed{s}": str(f.path) for (n, s), (_v, _l, f) in sorted(scored.items())},
         "kstep": kstep,
         "physics": physics,
         "sample_efficiency": se,
+        "paired": paired,
         "exact_structure": exact_structure_check(ds) if cfg.exact_structure else {},
         "summary": summarise(kstep, physics, se),
-        "claims": _claims(kstep, se, physics),
+        "claims": {**_claims(main_rows, se, main_physics), **act_claims(paired, kstep, se, physics)},
         "figures": figures,
         "warnings": warnings,
     }

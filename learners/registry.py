@@ -29,18 +29,60 @@ if TYPE_CHECKING:
 
     from learners.models.base import DynamicsModel
 
-DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_com", "lnn_contact"]
+DynamicsVariant = Literal["bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_com", "lnn_contact",
+                          "bnn_act", "bnn_si_act", "lnn_fd_act", "lnn_contact_act"]
+AblationVariant = Literal["lnn_fd_act1", "lnn_fd_act_pin"]
 ObsVariant = Literal["bnn_obs"]
 HeadName = Literal["estimator", "actuator", "dreamer"]
-LearnVariant = Literal[DynamicsVariant, ObsVariant, HeadName]
+LearnVariant = Literal[DynamicsVariant, AblationVariant, ObsVariant, HeadName]
 Baseline = Literal["expert", "policy", "oracle"]
 PlanVariant = Literal[DynamicsVariant, Baseline]
 
 DYNAMICS_VARIANTS: tuple[str, ...] = get_args(DynamicsVariant)
 """Learned dynamics models, in the order reports and tables list them."""
+ABLATIONS: tuple[str, ...] = get_args(AblationVariant)
+"""Study-only dynamics variants (``loco learn --variant`` / ``eval-dynamics`` / ``plan`` take them; ``--all``
+and the demo do not): ``lnn_fd_act1`` (``lnn_fd_act`` with one 20 ms sub-step), ``lnn_fd_act_pin``
+(``lnn_fd_act`` with the M-prior pin, ``mass_prior_weight`` 1)."""
+ALL_DYNAMICS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *ABLATIONS)
+"""Every registered dynamics variant (:func:`make_model` builds each)."""
+
+Input = Literal["torque", "action"]
+INPUTS: dict[str, Input] = {v: ("action" if v.endswith(("_act", "_act1", "_act_pin")) else "torque")
+                            for v in ALL_DYNAMICS}
+"""What each dynamics variant takes as ``u`` (a registered property; everything that feeds a model reads
+it through :func:`input_of`): ``"torque"``: the joint torque held over the step (the logged mean
+actuator torque in training and open-loop evaluation; the actuator's torque at the step's start state
+in the planner's world); ``"action"``: the policy action, which the model turns into torque itself
+(``bnn_act``: the MLP sees the action; the others: the simulator's PD law + the MJCF's passive joint
+forces at every integrator sub-step, ``LNNConfig.actuator == "pd"``). ``lnn_com`` takes its 36-wide CoM
+context (listed as ``"torque"``: the torque is part of it)."""
+ACT_OVERRIDES: dict[str, dict[str, Any]] = {
+    "bnn_act": {},
+    "bnn_si_act": {"actuator": "pd", "substeps": 4},
+    "lnn_fd_act": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator"},
+    "lnn_fd_act1": {"actuator": "pd", "substeps": 1},
+    "lnn_fd_act_pin": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator", "mass_prior_weight": 1.0},
+    "lnn_contact_act": {"actuator": "pd", "substeps": 4, "substep_terms": "actuator"},
+}
+"""Config fields each action-fed variant sets over its torque-fed base's default config."""
+BASE_OF: dict[str, str] = {"bnn_act": "bnn", "bnn_si_act": "bnn_si", "lnn_fd_act": "lnn_fd", "lnn_fd_act1": "lnn_fd",
+                           "lnn_fd_act_pin": "lnn_fd", "lnn_contact_act": "lnn_contact"}
+"""The torque-fed variant whose model class and loss each action-fed variant uses."""
+
+
+def input_of(variant: str) -> Input:
+    """What ``variant`` takes as ``u``: ``"torque"`` or ``"action"`` (see :data:`INPUTS`)."""
+    check(variant, ALL_DYNAMICS)
+    return INPUTS[variant]
+
+
+def base_of(variant: str) -> str:
+    """The model family of a dynamics variant (itself for the torque-fed ones, see :data:`BASE_OF`)."""
+    return BASE_OF.get(variant, variant)
 OBS_VARIANTS: tuple[str, ...] = get_args(ObsVariant)
 """Observation-space dynamics models (predict the next observation, not the state)."""
-EVAL_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS)
+EVAL_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *OBS_VARIANTS, *ABLATIONS)
 """Everything ``loco eval-dynamics`` compares."""
 HEADS: tuple[str, ...] = get_args(HeadName)
 """The estimator, actuator network and dreamer heads."""
@@ -52,27 +94,31 @@ PLAN_VARIANTS: tuple[str, ...] = (*DYNAMICS_VARIANTS, *BASELINES)
 """Every controller ``loco plan --variant`` runs."""
 EXPERT = "expert"
 """Store name of the PPO expert."""
-STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, EXPERT)
+STORE_VARIANTS: tuple[str, ...] = (*LEARN_VARIANTS, *ABLATIONS, EXPERT)
 """Everything the checkpoint store holds and :func:`build` rebuilds."""
-FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_contact")
+FULL_STATE_FORWARD: tuple[str, ...] = ("bnn", "bnn_si", "lnn_fd", "lnn_diag", "lnn_eig", "lnn_contact", "bnn_act",
+                                        "bnn_si_act", "lnn_fd_act", "lnn_fd_act1", "lnn_fd_act_pin", "lnn_contact_act")
 """Full-state forward models (open-loop rollout training applies to these)."""
-LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_contact")
+LNN_FULL: tuple[str, ...] = ("lnn_fd", "lnn_diag", "lnn_eig", "lnn_id", "lnn_contact", "lnn_fd_act", "lnn_fd_act1",
+                             "lnn_fd_act_pin", "lnn_contact_act")
 """Full-order Lagrangian variants (a mass matrix over all 18 coordinates)."""
-GO1_ONLY: tuple[str, ...] = ("lnn_contact",)
+GO1_ONLY: tuple[str, ...] = ("lnn_contact", "bnn_si_act", "lnn_fd_act", "lnn_fd_act1", "lnn_fd_act_pin",
+                              "lnn_contact_act")
 """Variants tied to the Go1 full state (n_q = 18, n_u = 12: they use the robot's foot kinematics)."""
 
 
 def check(name: str, allowed: tuple[str, ...] = LEARN_VARIANTS) -> str:
     """``name`` if it is in ``allowed``, else a ``ValueError`` listing the choices."""
     if name not in allowed:
-        kind = "dynamics variant" if allowed == DYNAMICS_VARIANTS else "variant"
+        kind = "dynamics variant" if allowed in (DYNAMICS_VARIANTS, ALL_DYNAMICS) else "variant"
         raise ValueError(f"unknown {kind} {name!r}; choose one of {', '.join(allowed)}")
     return name
 
 
 def config_class(variant: str) -> type:
     """The frozen dataclass config type of ``variant``."""
-    check(variant)
+    check(variant, STORE_VARIANTS)
+    variant = base_of(variant)
     if variant in ("bnn", "bnn_si"):
         from learners.models.bnn import BNNConfig
 
@@ -94,7 +140,9 @@ def config_class(variant: str) -> type:
 
 def default_config(variant: str, hidden: int = 256) -> Any:
     """The config ``loco learn`` trains for ``variant`` (Go1 sizes, two hidden layers of ``hidden``)."""
-    check(variant)
+    check(variant, STORE_VARIANTS)
+    if variant in ACT_OVERRIDES:
+        return dataclasses.replace(default_config(base_of(variant), hidden), **ACT_OVERRIDES[variant])
     h = (hidden, hidden)
     if variant in DYNAMICS_VARIANTS:
         from learners.models.lnn import GO1_Q_FEATURE_INDEX, LNNCoM
@@ -140,13 +188,20 @@ def make_model(variant: str, cfg: Any = None) -> DynamicsModel:
         cfg: a ``BNNConfig`` / ``LNNConfig`` / dict, or ``None`` for the class defaults (Go1 sizes;
             ``lnn_com``: its CoM defaults). A config of the other family is converted by copying
             shared fields (e.g. an ``LNNConfig`` gives a BNN with the same n_q, n_u, hidden, dt).
-            The variant fixes ``solve`` (``lnn_diag`` -> "eig") and ``actuated`` (``lnn_com`` ->
-            False) by ``dataclasses.replace``.
+            The variant fixes ``solve`` (``lnn_diag`` -> "eig"), ``actuated`` (``lnn_com`` ->
+            False) and the action-fed variants their :data:`ACT_OVERRIDES` by ``dataclasses.replace``.
     """
     from learners.models import bnn, lnn
     from learners.models.base import coerce_config
 
-    check(variant, DYNAMICS_VARIANTS)
+    check(variant, ALL_DYNAMICS)
+    if variant in ACT_OVERRIDES:  # the variant fixes its input fields, as lnn_diag fixes its solve
+        if cfg is None:
+            cfg = default_config(variant)
+        base = base_of(variant)
+        cfg = dataclasses.replace(coerce_config(cfg, bnn.BNNConfig if base.startswith("bnn") else lnn.LNNConfig),
+                                  **ACT_OVERRIDES[variant])
+        variant = base
     if variant == "bnn":
         return bnn.BNN(coerce_config(cfg, bnn.BNNConfig))
     if variant == "bnn_si":
@@ -178,12 +233,12 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
 
         return build_actor(dict(model_cfg or {}))
     if model_cfg is None or (isinstance(model_cfg, dict) and not model_cfg):
-        cfg = None if variant in DYNAMICS_VARIANTS else config_class(variant)()
+        cfg = None if variant in ALL_DYNAMICS else config_class(variant)()
     elif isinstance(model_cfg, dict):
         cfg = config_from_dict(config_class(variant), model_cfg)
     else:
         cfg = model_cfg
-    if variant in DYNAMICS_VARIANTS:
+    if variant in ALL_DYNAMICS:
         return make_model(variant, cfg)
     if variant == "bnn_obs":
         from learners.models.bnn import ObsBNN
@@ -196,29 +251,38 @@ def build(variant: str, model_cfg: Any = None) -> nn.Module:
 
 
 __all__ = [
+    "ABLATIONS",
+    "ACT_OVERRIDES",
+    "ALL_DYNAMICS",
     "BASELINES",
+    "BASE_OF",
     "DYNAMICS_VARIANTS",
     "EVAL_VARIANTS",
     "EXPERT",
     "FULL_STATE_FORWARD",
     "GO1_ONLY",
     "HEADS",
+    "INPUTS",
     "LEARN_VARIANTS",
     "LNN_FULL",
     "OBS_VARIANTS",
     "PLAN_VARIANTS",
     "STORE_VARIANTS",
+    "AblationVariant",
     "Baseline",
     "DynamicsVariant",
     "HeadName",
+    "Input",
     "LearnVariant",
     "ObsVariant",
     "PlanVariant",
+    "base_of",
     "build",
     "check",
     "config_class",
     "config_from_dict",
     "config_to_dict",
     "default_config",
+    "input_of",
     "make_model",
 ]
