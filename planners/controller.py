@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pipeline.errors import UserError
 from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig, RewardScales
 from pipeline.sim.env import Go1BatchEnv
@@ -118,16 +119,15 @@ class Controller:
         variant: dynamics variant, ``"expert"`` (the PPO policy alone), ``"policy"`` (the cloned
             π_θ alone: what the planner warm-starts from) or ``"oracle"``.
         comps: loaded models.
-        mppi: planner config (ignored for the expert).
+        mppi: planner config (ignored for the expert); its ``terminal_value`` / ``value_steps`` choose the
+            world's terminal value (V_θ, a π_θ rollout in the learned model, the expert in MuJoCo, none).
         env: the environment (its ``obs`` config must be :func:`obs_config_for`).
         privileged: plan from the true state instead of the estimator's.
-        bootstrap, bootstrap_steps: the learned world's terminal value (:class:`LearnedWorld`).
         index: which robot of ``env`` this controller drives (one controller per robot).
     """
 
     def __init__(self, variant: str, comps: Components, mppi: MPPIConfig, env: Go1BatchEnv,
-                 privileged: bool = False, bootstrap: Bootstrap = "value", bootstrap_steps: int = 0,
-                 index: int = 0) -> None:
+                 privileged: bool = False, index: int = 0) -> None:
         if not 0 <= index < env.num_envs:
             raise ValueError(f"index {index} is not a robot of an env with {env.num_envs}")
         self.variant, self.comps, self.env, self.index = variant, comps, env, index
@@ -137,25 +137,35 @@ class Controller:
         self.estimator = None if self.privileged else EstimatorAdapter(comps.estimator)
         self.world: Any = None
         self.planner: MPPI | None = None
+        self.terminal = mppi.resolved_terminal(oracle=variant == "oracle")
         if variant in DYNAMICS:
-            assert comps.dynamics is not None
+            if self.terminal == "oracle-rollout":
+                raise UserError("--terminal-value oracle-rollout simulates MuJoCo: only for the oracle controller")
+            bootstrap: Bootstrap = "policy_value" if self.terminal == "model-rollout" else "value"
+            value = DreamerValue(comps.dreamer) if comps.dreamer is not None and self.terminal != "none" else None
             self.world = LearnedWorld(
                 comps.dynamics,  # type: ignore[arg-type]
                 actuator=comps.actuator,  # type: ignore[arg-type]
                 reward=DreamerReward(comps.dreamer) if comps.dreamer is not None else None,
-                value=DreamerValue(comps.dreamer) if comps.dreamer is not None else None,
+                value=value,
                 policy=self.policy,
                 input_kind="com_context" if variant == "lnn_com" else "torque",
                 layout=self.layout,
                 bootstrap=bootstrap,
-                bootstrap_steps=bootstrap_steps,
+                bootstrap_steps=mppi.value_steps if bootstrap == "policy_value" else 0,
                 gamma=mppi.gamma,
             )
         elif variant == "oracle":
+            if self.terminal in ("learned", "model-rollout"):
+                raise UserError(f"--terminal-value {self.terminal} needs a learned model; the oracle takes "
+                                "none or oracle-rollout")
             self.world = MujocoWorld(
                 env.models[index], env.substeps, policy=self.policy, layout=self.layout,
                 reward=TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
                 max_tilt=env.cfg.max_tilt, min_height=env.cfg.min_height,
+                value_policy=ExpertAdapter(comps.expert) if comps.expert is not None else self.policy,
+                value_steps=mppi.value_steps if self.terminal == "oracle-rollout" else 0,
+                gamma=mppi.gamma,
             )
         elif variant not in ("expert", "policy"):
             raise ValueError(f"unknown variant {variant!r}")
@@ -170,7 +180,8 @@ class Controller:
             "dynamics": "mujoco" if self.variant == "oracle" else c.origin.get("dynamics", "none"),
             "actuator": c.origin.get("actuator", "none") if c.actuator is not None else "pd (closed form)",
             "reward": c.origin.get("dreamer", "") if c.dreamer is not None else "tracking (closed form)",
-            "value": c.origin.get("dreamer", "") if c.dreamer is not None else "zero",
+            "value": self.terminal if self.terminal not in ("learned",) else (
+                c.origin.get("dreamer", "") if c.dreamer is not None else "zero"),
             "warm_policy": self.policy_name,
             "state": "privileged" if self.privileged else f"estimator {c.origin.get('estimator', '')}",
         }

@@ -33,7 +33,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
-Preset = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
+Preset = Literal["default", "realtime", "oracle", "oracle_fast", "test", "oracle_value", "learned_value", "long"]
+Objective = Literal["fall_aware", "env"]
+"""How candidates are ranked: ``fall_aware`` (any fall below any non-falling candidate, later falls
+above sooner ones; :func:`objective_scores`) or ``env`` (the discounted return with the env's small
+termination penalty, as before)."""
+TerminalValue = Literal["auto", "none", "learned", "model-rollout", "oracle-rollout"]
+"""The terminal value of a candidate (after its H planned steps): ``none``; ``learned``, V_θ(s_H);
+``model-rollout``, π_θ rolled ``value_steps`` more steps in the learned dynamics with the learned
+reward, V_θ at the end; ``oracle-rollout``, the policy (the expert if loaded) rolled ``value_steps``
+steps in MuJoCo (oracle only: the upper bound); ``auto``: ``learned`` for a learned world, ``none``
+for the oracle."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +92,18 @@ class MPPIConfig:
     output: Literal["best", "sample", "mean"] = "best"
     """Which sequence's first action is applied: ``best`` candidate, a score-``sample``d elite, or the
     final elite ``mean``."""
+    objective: Objective = "fall_aware"
+    """Ranking of candidates: ``fall_aware`` (any fall below any non-falling candidate over the
+    planning window H + value steps, later falls above sooner ones) or ``env`` (return with the env's
+    −0.2 termination penalty: a struggling candidate can rank below one that falls at once)."""
+    terminal_value: TerminalValue = "auto"
+    """Terminal value after the H planned steps (``none``, ``learned``, ``model-rollout``,
+    ``oracle-rollout``; ``auto``: ``learned`` for learned worlds, ``none`` for the oracle)."""
+    value_steps: int = 25
+    """N, the policy steps of ``model-rollout`` / ``oracle-rollout`` after the horizon (unused otherwise)."""
+    structured: bool = True
+    """Add the structured candidates to the first iteration: hold the current targets (the previous
+    action repeated), the nominal stance (zero actions), the shifted previous plan, π's rollout."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -97,10 +119,28 @@ class MPPIConfig:
             raise ValueError(f"temperature must be > 0, got {self.temperature}")
         if self.knots < 0 or self.knots == 1:
             raise ValueError(f"knots must be 0 (white noise) or >= 2, got {self.knots}")
+        if self.knots > self.horizon:
+            raise ValueError(f"knots ({self.knots}) must not exceed the horizon ({self.horizon})")
+        if self.value_steps < 1 and self.terminal_value in ("model-rollout", "oracle-rollout"):
+            raise ValueError(f"terminal value {self.terminal_value!r} needs value_steps >= 1")
+        if self.init_std <= 0:
+            raise ValueError(f"init_std must be > 0, got {self.init_std}")
         if self.center == "policy" and self.policy_trajectories < 1:
             raise ValueError("center='policy' needs policy_trajectories >= 1")
         if self.action_low >= self.action_high or self.min_std > self.max_std:
             raise ValueError("need action_low < action_high and min_std <= max_std")
+
+    def resolved_terminal(self, oracle: bool) -> str:
+        """``terminal_value`` with ``auto`` resolved for a learned world (``learned``) or the oracle (``none``)."""
+        if self.terminal_value == "auto":
+            return "none" if oracle else "learned"
+        return self.terminal_value
+
+    @property
+    def window(self) -> int:
+        """Steps a candidate is simulated for: H, plus N for the rollout terminal values."""
+        rollout = self.terminal_value in ("model-rollout", "oracle-rollout")
+        return self.horizon + (self.value_steps if rollout else 0)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> MPPIConfig:
@@ -110,7 +150,7 @@ class MPPIConfig:
         return dataclasses.replace(PRESETS[name], **overrides)
 
 
-PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test"]
+PresetName = Literal["default", "realtime", "oracle", "oracle_fast", "test", "oracle_value", "learned_value", "long"]
 """The names of :data:`PRESETS` (for CLI options)."""
 
 PRESETS: dict[str, MPPIConfig] = {
@@ -132,6 +172,16 @@ PRESETS: dict[str, MPPIConfig] = {
     "oracle_fast": MPPIConfig(horizon=6, samples=24, iterations=1, elites=8, policy_trajectories=8, center="policy",
                               std_source="policy"),
     "test": MPPIConfig(horizon=4, samples=32, iterations=2, elites=8, policy_trajectories=4, output="mean"),
+    # the issue-22 oracle: H 3 + the expert rolled out 25 steps in MuJoCo as the terminal value
+    "oracle_value": MPPIConfig(horizon=3, samples=24, iterations=1, elites=8, policy_trajectories=8, center="policy",
+                               std_source="policy", terminal_value="oracle-rollout", value_steps=25),
+    # learned MPPI that looks ahead: H 3 + π_θ rolled 25 steps in the learned model, V_θ at the end
+    "learned_value": MPPIConfig(horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16,
+                                center="policy", std_source="policy", output="best",
+                                terminal_value="model-rollout", value_steps=25),
+    # long horizon, no value (for comparison with the value presets)
+    "long": MPPIConfig(horizon=25, samples=24, iterations=1, elites=8, policy_trajectories=8, center="policy",
+                       std_source="policy", terminal_value="none"),
 }
 
 
@@ -165,6 +215,10 @@ class Rollout:
         terminal_value: Shape (S,), V of the last state (0 after a predicted fall).
         base_xyz: optional Shape (S, H + 1, 3), predicted base positions, start included.
         states: optional Shape (S, H, D), predicted states for tracing (world specific).
+        fall_step: optional Shape (S,) int64, the step (0-based, over the H planned steps and the
+            terminal value's rollout) at which the candidate is predicted to fall, ``window`` when
+            it does not; ``None``: the world does not report falls (the ``env`` objective is used).
+        window: the steps ``fall_step`` counts over (H, plus N for a rollout terminal value).
     """
 
     actions: Tensor
@@ -172,6 +226,8 @@ class Rollout:
     terminal_value: Tensor
     base_xyz: Tensor | None = None
     states: Tensor | None = None
+    fall_step: Tensor | None = None
+    window: int = 0
 
     def rows(self, index: slice) -> Rollout:
         """The rollouts ``index`` (a slice of the samples dimension)."""
@@ -181,6 +237,8 @@ class Rollout:
             terminal_value=self.terminal_value[index],
             base_xyz=None if self.base_xyz is None else self.base_xyz[index],
             states=None if self.states is None else self.states[index],
+            fall_step=None if self.fall_step is None else self.fall_step[index],
+            window=self.window,
         )
 
 
@@ -230,6 +288,8 @@ class PlanResult:
     plan_xyz: np.ndarray | None = None
     sample_xyz: np.ndarray | None = None
     predicted: np.ndarray | None = None
+    best_fall_step: int | None = None
+    """The predicted fall step of the best candidate (None: it does not fall within the window)."""
 
 
 def shift_plan(mean: Tensor) -> Tensor:
@@ -242,6 +302,36 @@ def discounted_returns(rewards: Tensor, terminal_value: Tensor, gamma: float) ->
     horizon = rewards.shape[1]
     discount = gamma ** torch.arange(horizon, dtype=rewards.dtype)
     return (rewards * discount).sum(1) + gamma**horizon * terminal_value
+
+
+def objective_scores(returns: Tensor, fall_step: Tensor | None, window: int) -> Tensor:
+    """The fall-aware ranking of one plan's candidates: returns (S,) and fall steps (S,) -> scores (S,).
+
+    Non-falling candidates (``fall_step >= window``) keep their return; a candidate that falls at step
+    t scores ``floor − (window − t) + ½·(R − R_min,fall)/(R_max,fall − R_min,fall)``, with ``floor`` one
+    below the lowest return of the set. So any fall ranks below any non-falling candidate, a later
+    fall above a sooner one, and falls at the same step by their return. ``fall_step`` None: the returns.
+    """
+    if fall_step is None:
+        return returns
+    fell = fall_step < window
+    if not bool(fell.any()):
+        return returns
+    floor = returns.min() - 1.0
+    rf = returns[fell]
+    tie = 0.5 * (rf - rf.min()) / (rf.max() - rf.min()).clamp_min(1e-12)
+    out = returns.clone()
+    out[fell] = floor - (window - fall_step[fell]).to(returns.dtype) + tie
+    return out
+
+
+def root_prev_action(root: Any, action_dim: int) -> Tensor | None:
+    """The previous action held by a planning root ((12,) numpy or (1, 12) tensor) as (A,) float32."""
+    prev = getattr(root, "prev_action", None)
+    if prev is None:
+        return None
+    t = torch.as_tensor(np.asarray(prev) if not isinstance(prev, Tensor) else prev, dtype=torch.float32)
+    return t.reshape(-1)[:action_dim] if t.numel() >= action_dim else None
 
 
 class MPPI:
@@ -259,6 +349,7 @@ class MPPI:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self._prev_mean: Tensor | None = None
         self._knots = knot_matrix(cfg.horizon, cfg.knots) if cfg.knots else torch.zeros(0)
+        self._window = cfg.window
 
     def reset(self) -> None:
         """Forget the previous plan (new episode)."""
@@ -272,12 +363,29 @@ class MPPI:
             return shift_plan(self._prev_mean)
         return torch.zeros(cfg.horizon, self.action_dim)
 
-    def _add(self, r: Rollout, actions: list[Tensor], returns: list[Tensor], xyz: list[Tensor]) -> None:
-        """Keep evaluated (fixed) candidates, e.g. the policy rollouts, for every iteration."""
+    def _add(self, r: Rollout, actions: list[Tensor], returns: list[Tensor], falls: list[Tensor],
+             xyz: list[Tensor] | None = None) -> None:
+        """Keep evaluated candidates: actions, discounted returns and fall steps (``window`` = none)."""
         actions.append(r.actions)
         returns.append(discounted_returns(r.rewards, r.terminal_value, self.cfg.gamma))
-        if r.base_xyz is not None:
+        n = r.actions.shape[0]
+        if self.cfg.objective == "fall_aware" and r.fall_step is not None:
+            falls.append(r.fall_step.long() + (self._window - r.window))  # a shorter window never falls early
+        else:
+            falls.append(torch.full((n,), self._window, dtype=torch.long))
+        if xyz is not None and r.base_xyz is not None:
             xyz.append(r.base_xyz)
+
+    def _structured(self, root: Any, warm: Tensor, centred: bool) -> list[Tensor]:
+        """The structured candidates (H, A) each: the shifted previous plan (when the mean is π's
+        rollout, which is a candidate already), hold the current targets, the nominal stance."""
+        h, a_dim = self.cfg.horizon, self.action_dim
+        out = [warm] if centred else []
+        prev = root_prev_action(root, a_dim)
+        if prev is not None:
+            out.append(self._clip(prev.expand(h, a_dim)))
+        out.append(torch.zeros(h, a_dim))
+        return out
 
     def _clip(self, actions: Tensor) -> Tensor:
         return actions.clamp(self.cfg.action_low, self.cfg.action_high)
@@ -300,6 +408,7 @@ class MPPI:
 
         pool_actions: list[Tensor] = []
         pool_returns: list[Tensor] = []
+        pool_falls: list[Tensor] = []
         pool_xyz: list[Tensor] = []
         n_pi = cfg.policy_trajectories
         n_random = cfg.samples
@@ -309,12 +418,14 @@ class MPPI:
             pi = world.policy_rollout(root, n_pi, h, cfg.policy_noise, self.generator, bounds)
             if pi is not None:
                 n_random -= n_pi
-                self._add(pi, pool_actions, pool_returns, pool_xyz)
+                self._add(pi, pool_actions, pool_returns, pool_falls, pool_xyz)
                 if cfg.center == "policy":  # sample around π's noiseless rollout (row 0)
                     mean, centred = self._clip(pi.actions[0]), True
                 if cfg.std_source == "policy" and n_pi >= 2:
                     std = pi.actions.std(0)  # π's own spread per step and joint
         std = std.clamp(cfg.min_std, cfg.max_std)
+        structured = self._structured(root, warm, centred) if cfg.structured else []
+        best_key = (-1, -float("inf"))
         best_r = torch.tensor(-float("inf"))
         best_a = mean
         last: Rollout | None = None
@@ -322,24 +433,29 @@ class MPPI:
         score = torch.ones(1)
         final_mean = mean
         for it in range(cfg.iterations):
-            parts_a, parts_r = list(pool_actions), list(pool_returns)
+            parts_a, parts_r, parts_f = list(pool_actions), list(pool_returns), list(pool_falls)
             if n_random:
                 noise = self._noise(n_random)
                 noise[0] = 0.0  # the current mean is always a candidate
                 actions = self._clip(mean + std * noise)
-                if it == 0 and centred:
-                    actions[0] = warm  # the mean is π's rollout, already a candidate: the shifted plan instead
+                if it == 0:  # the structured candidates replace the first random samples; when the
+                    # mean is π's noiseless rollout (a candidate already) the shifted plan takes row 0
+                    fixed = structured if cfg.structured else ([warm] if centred else [])
+                    first = 0 if centred else 1
+                    for j, cand in enumerate(fixed[: max(0, n_random - first)]):
+                        actions[first + j] = cand
                 last = world.rollout(root, actions)
-                parts_a.append(last.actions)
-                parts_r.append(discounted_returns(last.rewards, last.terminal_value, cfg.gamma))
-            cand_a, cand_r = torch.cat(parts_a, 0), torch.cat(parts_r, 0)
+                self._add(last, parts_a, parts_r, parts_f)
+            cand_a, cand_r, cand_f = torch.cat(parts_a, 0), torch.cat(parts_r, 0), torch.cat(parts_f, 0)
             cand_r = torch.nan_to_num(cand_r, nan=-1e9, posinf=-1e9, neginf=-1e9)
-            k = min(cfg.elites, cand_r.shape[0])
-            elite_r, idx = torch.topk(cand_r, k)
+            cand_s = objective_scores(cand_r, cand_f, self._window)
+            k = min(cfg.elites, cand_s.shape[0])
+            elite_s, idx = torch.topk(cand_s, k)
             elite_a = cand_a[idx]  # (K, H, A)
-            if elite_r[0] > best_r:
-                best_r, best_a = elite_r[0], elite_a[0]
-            score = elite_scores(elite_r, cfg.temperature)
+            key = (int(cand_f[idx[0]]), float(cand_r[idx[0]]))
+            if key > best_key:
+                best_key, best_r, best_a = key, cand_r[idx[0]], elite_a[0]
+            score = elite_scores(elite_s, cfg.temperature)
             final_mean = torch.einsum("k,kha->ha", score, elite_a)
             new_std = torch.einsum("k,kha->ha", score, (elite_a - final_mean) ** 2).sqrt()
             s = cfg.smoothing
@@ -353,7 +469,8 @@ class MPPI:
             chosen = self._clip(final_mean)
         chosen = chosen.clone()
         self._prev_mean = chosen
-        result = PlanResult(action=chosen[0].double().numpy().copy(), mean=chosen, std=std, best_return=float(best_r))
+        result = PlanResult(action=chosen[0].double().numpy().copy(), mean=chosen, std=std, best_return=float(best_r),
+                            best_fall_step=best_key[0] if best_key[0] < self._window else None)
         if trace:
             final = world.rollout(root, chosen[None])
             result.mean_return = float(discounted_returns(final.rewards, final.terminal_value, cfg.gamma)[0])

@@ -4,7 +4,9 @@ Candidates are simulated with ``mujoco.rollout`` from the *true* current physics
 physics state vector), holding each action's joint targets for the env's ``substeps`` physics
 steps. The reward is :class:`planners.components.TrackingReward` (the env's state terms; the
 controller passes the expert's training scales) on the simulated states, with the same fall penalty
-as the learned world; there is no terminal value. A candidate falls by the env's own test
+as the learned world. The terminal value is none, or (``value_steps`` N > 0, ``oracle-rollout``) the
+discounted reward of ``value_policy`` (the expert, or π) rolled out N more steps closed loop in MuJoCo
+from each candidate's end: the upper bound of any learned value. A candidate falls by the env's own test
 (:func:`pipeline.sim.env.fall_mask`: the trunk touch sensor, which ``mujoco.rollout`` returns, tilt
 and height).
 Predicted paths are returned in the heading frame of the planning instant, like the learned world.
@@ -83,6 +85,9 @@ class MujocoWorld:
         nthread: threads of ``mujoco.rollout`` (1 keeps to one core).
         termination_penalty: reward added once when a candidate falls.
         max_tilt, min_height: the env's fall thresholds (``EnvConfig``).
+        value_policy: the policy of the ``oracle-rollout`` terminal value (default ``policy``).
+        value_steps: N, its closed-loop steps after the horizon; 0: no terminal value.
+        gamma: discount of the terminal value's rewards (the planner's γ).
     """
 
     action_dim = go1.NUM_JOINTS
@@ -98,7 +103,16 @@ class MujocoWorld:
         termination_penalty: float = -0.2,
         max_tilt: float = EnvConfig.max_tilt,
         min_height: float = EnvConfig.min_height,
+        value_policy: PolicyFn | None = None,
+        value_steps: int = 0,
+        gamma: float = 0.99,
     ) -> None:
+        if value_steps < 0:
+            raise ValueError(f"value_steps must be >= 0, got {value_steps}")
+        self.value_policy = value_policy if value_policy is not None else policy
+        if value_steps and self.value_policy is None:
+            raise ValueError("the oracle-rollout terminal value needs a policy")
+        self.value_steps, self.gamma = value_steps, gamma
         self.layout = layout = layout if layout is not None else ObsLayout()
         self.max_tilt, self.min_height = max_tilt, min_height
         self._touch = trunk_touch_address(model)
@@ -141,6 +155,54 @@ class MujocoWorld:
         q, qd, _ = to_heading_frame(q, qd, heading_origin(q0))
         return torch.as_tensor(q, dtype=torch.float32), torch.as_tensor(qd, dtype=torch.float32)
 
+    def _policy_steps(self, root: OracleRoot, states: np.ndarray, prev: Tensor, phase: Tensor, steps: int,
+                      policy: PolicyFn, noise_std: float = 0.0, generator: torch.Generator | None = None,
+                      bounds: tuple[float, float] = (-go1.ACTION_CLIP, go1.ACTION_CLIP),
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``steps`` closed-loop steps of ``policy`` from states (S, nstate), previous actions (S, 12) and
+        gait clocks (S,), all S at once (one ``mujoco.rollout`` call per step) -> (actions (S, steps, 12),
+        states (S, steps, nstate), trunk forces (S, steps))."""
+        num = states.shape[0]
+        command = torch.as_tensor(root.command, dtype=torch.float32).expand(num, 3)
+        gen = generator if generator is not None else torch.Generator().manual_seed(0)
+        actions, out, trunk = [], [], []
+        for _ in range(steps):
+            q, qd = self._canonical(root, states)
+            a = noisy_policy_actions(policy, self.layout.build(q, qd, prev, command, phase), noise_std, gen, bounds)
+            nxt, force = self._simulate(states, a.double().numpy()[:, None])
+            states = nxt[:, 0]
+            actions.append(a.double().numpy())
+            out.append(states)
+            trunk.append(force[:, 0])
+            prev, phase = a, self.layout.advance_phase(phase)
+        if not actions:
+            return (np.zeros((num, 0, 12)), np.zeros((num, 0, states.shape[-1])), np.zeros((num, 0)))
+        return np.stack(actions, 1), np.stack(out, 1), np.stack(trunk, 1)
+
+    def _with_value(self, root: OracleRoot, actions: np.ndarray, states: np.ndarray, trunk: np.ndarray) -> Rollout:
+        """Score the H simulated steps of (S, H, ·) and append the terminal value's policy rollout (if any)."""
+        h = actions.shape[1]
+        if self.value_steps == 0:
+            return self._score(root, actions, states, trunk)
+        assert self.value_policy is not None
+        num = actions.shape[0]
+        phase = torch.remainder(torch.full((num,), float(root.phase)) + h * self.layout.ctrl_dt
+                                / self.layout.obs.gait_period_s, 1.0)
+        prev = torch.as_tensor(actions[:, -1], dtype=torch.float32)
+        ta, ts, tt = self._policy_steps(root, states[:, -1], prev, phase, self.value_steps, self.value_policy)
+        full = self._score(root, np.concatenate([actions, ta], 1), np.concatenate([states, ts], 1),
+                           np.concatenate([trunk, tt], 1))
+        discount = self.gamma ** torch.arange(self.value_steps, dtype=full.rewards.dtype)
+        return Rollout(
+            actions=full.actions[:, :h],
+            rewards=full.rewards[:, :h],
+            terminal_value=(full.rewards[:, h:] * discount).sum(1),
+            base_xyz=None if full.base_xyz is None else full.base_xyz[:, : h + 1],
+            states=None if full.states is None else full.states[:, :h],
+            fall_step=full.fall_step,
+            window=full.window,
+        )
+
     def _score(self, root: OracleRoot, actions: np.ndarray, states: np.ndarray, trunk: np.ndarray) -> Rollout:
         """Rewards of simulated states (S, H, nstate) after ``actions`` (S, H, 12), trunk forces (S, H)."""
         s, h, _ = actions.shape
@@ -165,22 +227,26 @@ class MujocoWorld:
         alive_before = torch.cumsum(down.int(), 1) - down.int() == 0
         rewards = torch.where(alive_before & ~down, r, torch.zeros_like(r)) + self.termination_penalty * first
         xyz = torch.cat([q0[:, :3].expand(s, 3)[:, None], q[:, :, :3]], 1)
+        any_down = down.any(1)
+        fall_step = torch.where(any_down, down.int().argmax(1), torch.full((s,), h)).long()
         return Rollout(
             actions=a,
             rewards=rewards,
             terminal_value=torch.zeros(s),
             base_xyz=xyz,
             states=torch.cat([q, qd], -1),
+            fall_step=fall_step,
+            window=h,
         )
 
     # ------------------------------------------------------------------ World
 
     @torch.no_grad()
     def rollout(self, root: OracleRoot, actions: Tensor) -> Rollout:
-        """Simulate ``actions`` (S, H, 12) from the true state."""
+        """Simulate ``actions`` (S, H, 12) from the true state (then the terminal value's rollout)."""
         acts = actions.double().numpy()
         states = np.repeat(root.state[None], acts.shape[0], axis=0)
-        return self._score(root, acts, *self._simulate(states, acts))
+        return self._with_value(root, acts, *self._simulate(states, acts))
 
     @torch.no_grad()
     def policy_rollout(
@@ -197,18 +263,7 @@ class MujocoWorld:
             return None
         states = np.repeat(root.state[None], num, axis=0)
         prev = torch.as_tensor(root.prev_action, dtype=torch.float32).expand(num, 12)
-        command = torch.as_tensor(root.command, dtype=torch.float32).expand(num, 3)
         phase = torch.full((num,), float(root.phase))
-        actions, out, trunk = [], [], []
-        for _ in range(horizon):
-            q, qd = self._canonical(root, states)
-            a = noisy_policy_actions(self.policy, self.layout.build(q, qd, prev, command, phase), noise_std,
-                                     generator, bounds)
-            nxt, force = self._simulate(states, a.double().numpy()[:, None])
-            states = nxt[:, 0]
-            actions.append(a)
-            out.append(states)
-            trunk.append(force[:, 0])
-            prev, phase = a, self.layout.advance_phase(phase)
-        acts = torch.stack(actions, 1).double().numpy()
-        return self._score(root, acts, np.stack(out, 1), np.stack(trunk, 1))
+        acts, out, trunk = self._policy_steps(root, states, prev, phase, horizon, self.policy, noise_std, generator,
+                                              bounds)
+        return self._with_value(root, acts, out, trunk)

@@ -13,10 +13,18 @@ or height) before its end. ``rmse_after`` is the body-frame linear velocity erro
 ``median_hz`` the median controller frequency (state estimate + plan, per step, wall clock).
 
 Controllers: ``expert`` (PPO), ``policy`` (the cloned π_θ), ``oracle`` (MPPI over MuJoCo itself) and
-MPPI over each learned dynamics variant. Trials are split round-robin into ``--seeds`` groups (env
-and planner seeds differ per group); each row carries the per-group survival rates and their std.
-The rows go to ``<out>/push.json`` (``command.json`` for ``--task command``), rewritten after every
-(controller, magnitude), so a long run leaves its finished rows behind.
+MPPI over each learned dynamics variant. **Paired trials**: trial ``i`` of a magnitude is the same for
+every controller: its env is seeded with ``seed + i``, its gait phase and kick side come from
+``rng([seed, i, kick])``, and the ``--pre-kick`` controller (default the expert) drives until the
+kick, so every controller meets the identical kicked state (``state_sha`` in the per-trial record
+proves it); the evaluated controller observes the pre-kick steps (its actuator history), and takes
+over at the kick. Each trial is appended to ``<out>/push_trials.jsonl`` when it ends (seed, kick,
+side, phase, survived, fall step, RMSE after, Hz; a rerun skips the trials already there), and
+the rows of ``push.json`` carry the survival's Clopper–Pearson 95 % interval and the exact McNemar
+p-value against the expert and against π_θ on the trials both ran (:mod:`planners.stats`).
+Trials are split round-robin into ``--seeds`` groups for the per-group survival and its std.
+The MPPI knobs (``--horizon``, ``--samples``, ``--terminal-value``, ...) apply on top of the
+presets (:class:`planners.options.PlannerOptions`); ``--label`` names the setting in the rows.
 
 Example::
 
@@ -26,11 +34,12 @@ Example::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -46,12 +55,14 @@ from pipeline.runfolder import sub
 from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
 from planners.controller import Controller, obs_config_for
-from planners.loading import DYNAMICS, LocalSource, load_components
-from planners.mppi import MPPIConfig
-from planners.world import Bootstrap
+from planners.loading import DYNAMICS, Components, LocalSource, load_components
+from planners.mppi import MPPIConfig, PresetName
+from planners.options import PlannerOptions
+from planners.stats import clopper_pearson, compare
 
 Task = Literal["push", "command"]
 ControllerName = PlanVariant
+PLANNERS = (*DYNAMICS, "oracle")
 
 
 @dataclass(frozen=True)
@@ -70,49 +81,54 @@ class PushEvalConfig:
     kicks: tuple[float, ...] = (0.5, 0.7, 0.8, 1.0)
     """Disturbance magnitudes (m/s): the kick's speed, or the command jump's size."""
     trials: int = 21
-    """Trials per (controller, magnitude)."""
+    """Trials per (controller, magnitude): trial i is the same kicked state for every controller."""
     seeds: int = 3
     """Seed groups the trials are split into (round robin); survival is reported per group too."""
     seed: int = 0
-    """Base seed (env, kick direction, gait phase and planner noise derive from it)."""
+    """Base seed: trial i's env seed is ``seed + i`` (its gait phase, kick side and planner noise follow)."""
+    pre_kick: ControllerName = "expert"
+    """The controller that drives until the kick (the evaluated controller takes over at the kick);
+    the same for every controller, so the kicked states are identical."""
     command: tuple[float, float, float] = (0.5, 0.0, 0.0)
     """Walking command (vx, vy, wz) before the disturbance."""
     before_s: float = 1.0
     """Walking time before the disturbance (s), plus uniform [0, gait period)."""
     after_s: float = 1.5
     """Time after the disturbance (s); the trial survives if it does not fall in it."""
-    preset: Literal["default", "realtime", "oracle", "test", "oracle_fast"] = "realtime"
+    preset: PresetName = "realtime"
     """MPPI preset of the learned variants."""
-    oracle_preset: Literal["default", "realtime", "oracle", "test", "oracle_fast"] = "oracle_fast"
+    oracle_preset: PresetName = "oracle_fast"
     """MPPI preset of the oracle."""
-    temperature: float | None = None
-    """Override the presets' τ."""
-    output: Literal["best", "sample", "mean"] | None = None
-    """Override the presets' output choice."""
-    bootstrap: Bootstrap = "value"
-    """Terminal value of the learned world: ``value`` V_θ, ``policy`` a π_θ rollout in the model, or both."""
-    bootstrap_steps: int = 0
-    """π_θ steps of the bootstrap (``policy`` / ``policy_value``)."""
+    planner: Annotated[PlannerOptions, tyro.conf.OmitArgPrefixes] = field(default_factory=PlannerOptions)
+    """MPPI knobs on top of the presets (``--horizon``, ``--samples``, ``--terminal-value``, ...)."""
     label: str = ""
-    """Suffix of the learned controllers' names in the rows (e.g. ``+boot``), to compare settings."""
+    """Suffix of the planners' names in the rows (e.g. ``:H3+oracle25``), to compare settings."""
     privileged: bool = False
     """Plan from the true state instead of the estimator's."""
     out: Path | None = None
-    """Directory for ``push.json`` / ``command.json`` (default ``<run>/eval`` with a run folder; none: stdout only)."""
+    """Directory for ``push.json`` / ``command.json`` and ``push_trials.jsonl`` (default ``<run>/eval``
+    with a run folder; none: stdout only)."""
     append: bool = True
-    """Keep the rows already in the output file (same task) except those this run re-measures (same
-    controller and kick)."""
+    """Keep the rows and trials already in the output (a rerun resumes: finished trials are skipped)."""
     threads: int = 1
     """torch threads."""
 
 
 @dataclass
 class Trial:
-    """One disturbance trial: survived, squared velocity errors after it, per-step controller seconds."""
+    """One disturbance trial: survived, squared velocity errors after it, per-step controller seconds,
+    and (paired runs) its identity: index, side, phase at the kick, fall step, pre-kick state hash."""
 
     survived: bool
     err_sq: list[float]
     control_s: list[float]
+    index: int = 0
+    side: float = 0.0
+    phase: float = 0.0
+    before_steps: int = 0
+    fall_step: int | None = None
+    state_sha: str = ""
+    fell_before: bool = False
 
 
 def disturbance(task: Task, magnitude: float, yaw: float, rng: np.random.Generator) -> np.ndarray:
@@ -124,39 +140,76 @@ def disturbance(task: Task, magnitude: float, yaw: float, rng: np.random.Generat
     return magnitude * np.array([np.cos(angle), np.sin(angle), 0.0])
 
 
+def state_sha(env: Go1BatchEnv) -> str:
+    """A hash of robot 0's physics state (qpos, qvel, phase, last action): equal means identical."""
+    h = hashlib.sha256()
+    for x in (env.qpos[0], env.qvel[0], env.phase[:1], env.action[0]):
+        h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _step(env: Go1BatchEnv, driver: Controller, others: list[Controller], cmd: np.ndarray) -> Any:
+    """One control step driven by ``driver``; every controller in ``others`` observes it."""
+    env.set_commands(cmd)
+    env.obs[:, COMMAND_SLICE] = cmd
+    info = driver.act()
+    qpos0, qvel0 = env.qpos[0].copy(), env.qvel[0].copy()
+    out = env.step(info.action[None])
+    for c in {id(c): c for c in (driver, *others)}.values():
+        c.observe(qpos0, qvel0, info.action)
+    return info, out
+
+
 def run_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, magnitude: float,
-              rng: np.random.Generator) -> Trial:
-    """Reset, walk, disturb, walk on; see the module docstring."""
+              rng: np.random.Generator, driver: Controller | None = None, index: int = 0) -> Trial:
+    """Reset, walk under ``driver`` (default ``ctrl``), disturb, walk on under ``ctrl``; see the module
+    docstring. Falls before the disturbance return ``fell_before`` (the trial does not count)."""
+    driver = driver if driver is not None else ctrl
     env.reset()
     ctrl.reset()
+    driver.reset()
     dt = env.ctrl_dt
     before = round((cfg.before_s + rng.uniform(0.0, env.cfg.obs.gait_period_s)) / dt)
     after = round(cfg.after_s / dt)
     cmd = np.asarray(cfg.command, dtype=np.float64)
+    for _ in range(before):
+        _, out = _step(env, driver, [ctrl], cmd)
+        if out.terminated[0]:
+            return Trial(False, [], [], index=index, before_steps=before, fell_before=True)
+    sha, phase = state_sha(env), float(env.phase[0])
+    quat = env.qpos[0, 3:7]
+    yaw = float(np.arctan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)))
+    dv = disturbance(cfg.task, magnitude, yaw, rng)
+    side = float(np.sign(dv[0] * -np.sin(yaw) + dv[1] * np.cos(yaw))) if cfg.task == "push" else 0.0
+    if cfg.task == "push":
+        env.kick(np.array([0]), dv[None])
+    else:
+        cmd = cmd + dv
     err_sq: list[float] = []
     control_s: list[float] = []
-    for k in range(before + after):
-        if k == before:
-            quat = env.qpos[0, 3:7]
-            yaw = float(np.arctan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)))
-            dv = disturbance(cfg.task, magnitude, yaw, rng)
-            if cfg.task == "push":
-                env.kick(np.array([0]), dv[None])
-            else:
-                cmd = cmd + dv
-        env.set_commands(cmd)
-        env.obs[:, COMMAND_SLICE] = cmd
-        info = ctrl.act()
-        qpos0, qvel0 = env.qpos[0].copy(), env.qvel[0].copy()
-        out = env.step(info.action[None])
-        ctrl.observe(qpos0, qvel0, info.action)
+    for k in range(after):
+        info, out = _step(env, ctrl, [], cmd)
         control_s.append(info.control_s)
         if out.terminated[0]:
-            return Trial(False, err_sq, control_s)
-        if k >= before:
-            v = out.privileged[0]
-            err_sq.append(float(np.sum((cmd[:2] - v[:2]) ** 2)))
-    return Trial(True, err_sq, control_s)
+            return Trial(False, err_sq, control_s, index, side, phase, before, k, sha)
+        v = out.privileged[0]
+        err_sq.append(float(np.sum((cmd[:2] - v[:2]) ** 2)))
+    return Trial(True, err_sq, control_s, index, side, phase, before, None, sha)
+
+
+def trial_record(label: str, task: Task, magnitude: float, t: Trial, cfg: PushEvalConfig,
+                 group: int) -> dict[str, Any]:
+    """One line of ``push_trials.jsonl``."""
+    hz = 1.0 / np.maximum(np.asarray(t.control_s), 1e-9) if t.control_s else np.array([np.nan])
+    return {
+        "controller": label, "task": task, "kick": float(magnitude), "trial": t.index, "seed": cfg.seed + t.index,
+        "group": group, "side": t.side, "phase": t.phase, "before_steps": t.before_steps,
+        "pre_kick": cfg.pre_kick, "state_sha": t.state_sha, "fell_before": t.fell_before,
+        "survived": bool(t.survived), "fall_step": t.fall_step,
+        "rmse_after": float(np.sqrt(np.mean(t.err_sq))) if t.err_sq else None,
+        "err_sq_sum": float(np.sum(t.err_sq)), "err_steps": len(t.err_sq),
+        "median_hz": float(np.median(hz)), "steps_after": len(t.control_s),
+    }
 
 
 def summarise(name: str, task: Task, magnitude: float, trials: list[Trial], groups: list[int]) -> dict[str, Any]:
@@ -165,17 +218,60 @@ def summarise(name: str, task: Task, magnitude: float, trials: list[Trial], grou
     per_seed = [float(survived[np.asarray(groups) == g].mean()) for g in sorted(set(groups))]
     err = [e for t in trials for e in t.err_sq]
     hz = 1.0 / np.maximum(np.array([s for t in trials for s in t.control_s]), 1e-9)
+    lo, hi = clopper_pearson(int(survived.sum()), len(trials))
     return {
         "controller": name,
         "task": task,
         "kick": float(magnitude),
         "survival": float(survived.mean()),
         "n": len(trials),
+        "survived": int(survived.sum()),
+        "survival_ci95": [lo, hi],
         "survival_seeds": per_seed,
         "survival_std": float(np.std(per_seed)),
         "rmse_after": float(np.sqrt(np.mean(err))) if err else float("nan"),
-        "median_hz": float(np.median(hz)),
+        "median_hz": float(np.median(hz)) if hz.size else float("nan"),
     }
+
+
+def summarise_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of push.json from per-trial records: one per (controller, kick), with the paired
+    comparisons ``vs_expert`` / ``vs_policy`` (counts and exact McNemar p on the shared trials)."""
+    cells: dict[tuple[str, float], dict[int, dict[str, Any]]] = {}
+    for r in records:
+        if not r.get("fell_before"):
+            cells.setdefault((r["controller"], r["kick"]), {})[r["trial"]] = r
+    rows = []
+    for (name, kick), by_trial in cells.items():
+        recs = [by_trial[i] for i in sorted(by_trial)]
+        trials = [Trial(r["survived"], [r["err_sq_sum"] / max(1, r["err_steps"])] * r["err_steps"],
+                        [1.0 / r["median_hz"]] * max(1, r["steps_after"]), r["trial"]) for r in recs]
+        row = summarise(name, recs[0]["task"], kick, trials, [r["group"] for r in recs])
+        fall = [r["fall_step"] for r in recs if r["fall_step"] is not None]
+        row["fall_step_median"] = float(np.median(fall)) if fall else None
+        for ref in ("expert", "policy"):
+            base = cells.get((ref, kick))
+            if base is None or ref == name:
+                continue
+            shared = sorted(set(base) & set(by_trial))
+            if shared:
+                row[f"vs_{ref}"] = compare([base[i]["survived"] for i in shared],
+                                           [by_trial[i]["survived"] for i in shared])
+        rows.append(row)
+    return rows
+
+
+def read_trials(path: Path) -> list[dict[str, Any]]:
+    """The records of ``push_trials.jsonl`` (a half-written last line is dropped)."""
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
 
 
 def write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
@@ -186,73 +282,101 @@ def write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
     tmp.replace(path)
 
 
-def _mppi(cfg: PushEvalConfig, name: str, seed: int) -> MPPIConfig:
-    over: dict[str, Any] = {"seed": seed}
-    if cfg.temperature is not None:
-        over["temperature"] = cfg.temperature
-    if cfg.output is not None:
-        over["output"] = cfg.output
-    return MPPIConfig.preset(cfg.oracle_preset if name == "oracle" else cfg.preset, **over)
+def mppi_config(cfg: PushEvalConfig, name: str, seed: int) -> MPPIConfig:
+    """The MPPI config of controller ``name``: its preset with ``cfg.planner``'s knobs."""
+    return cfg.planner.mppi(cfg.oracle_preset if name == "oracle" else cfg.preset, seed=seed)
 
 
-def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True) -> list[dict[str, Any]]:
-    """Rows (one per magnitude) for controller ``name``; trials round-robin over ``cfg.seeds`` groups."""
+def label_of(cfg: PushEvalConfig, name: str) -> str:
+    """The row name of controller ``name``: planners get ``--label`` appended."""
+    return name + (cfg.label if name in PLANNERS else "")
+
+
+def _load(cfg: PushEvalConfig, name: str) -> Components:
     root = cfg.checkpoints or Path("checkpoints")
     source = LocalSource(root) if root.is_dir() else None
     if source is None and name != "oracle":
         raise UserError(f"no checkpoint directory at {root}")
-    comps = load_components(name, source, want_estimator=not cfg.privileged)
-    label = name + (cfg.label if name in DYNAMICS else "")
-    rows = []
+    return load_components(name, source, want_estimator=not cfg.privileged)
+
+
+def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path: Path | None = None,
+             done: set[tuple[str, float, int]] | None = None) -> list[dict[str, Any]]:
+    """Per-trial records of controller ``name`` at every magnitude (appended to ``trials_path`` as
+    they finish; trials in ``done`` are skipped)."""
+    comps = _load(cfg, name)
+    driver_comps = comps if cfg.pre_kick == name else _load(cfg, cfg.pre_kick)
+    label = label_of(cfg, name)
+    mppi_config(cfg, name, 0)  # bad knobs fail before any trial
+    records = []
     for magnitude in cfg.kicks:
-        trials: list[Trial] = []
-        groups: list[int] = []
-        for g in range(cfg.seeds):
-            seed = cfg.seed + 1000 * g
+        for i in range(cfg.trials):
+            if done is not None and (label, float(magnitude), i) in done:
+                continue
+            seed = cfg.seed + i
             env = Go1BatchEnv(EnvConfig(num_envs=1, seed=seed, episode_s=cfg.before_s + cfg.after_s + 1.0,
-                                        obs=obs_config_for(comps),
+                                        obs=obs_config_for(driver_comps),
                                         commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
-            ctrl = Controller(name, comps, _mppi(cfg, name, seed), env, privileged=cfg.privileged,
-                              bootstrap=cfg.bootstrap, bootstrap_steps=cfg.bootstrap_steps)
-            rng = np.random.default_rng([seed, round(magnitude * 1000)])
+            ctrl = Controller(name, comps, mppi_config(cfg, name, seed), env, privileged=cfg.privileged)
+            driver = ctrl if cfg.pre_kick == name else Controller(
+                cfg.pre_kick, driver_comps, mppi_config(cfg, cfg.pre_kick, seed), env, privileged=cfg.privileged)
+            rng = np.random.default_rng([cfg.seed, i, round(magnitude * 1000)])
             try:
-                for _ in range(len(range(g, cfg.trials, cfg.seeds))):
-                    trials.append(run_trial(env, ctrl, cfg, magnitude, rng))
-                    groups.append(g)
+                t = run_trial(env, ctrl, cfg, magnitude, rng, driver, index=i)
             finally:
                 ctrl.close()
-        row = summarise(label, cfg.task, magnitude, trials, groups)
-        row["preset"] = cfg.oracle_preset if name == "oracle" else (cfg.preset if name in DYNAMICS else "")
-        if name in DYNAMICS:
-            row["bootstrap"] = cfg.bootstrap if cfg.bootstrap == "value" else f"{cfg.bootstrap}:{cfg.bootstrap_steps}"
-        rows.append(row)
-        if progress:
-            print(json.dumps(row), flush=True)
-    return rows
+                if driver is not ctrl:
+                    driver.close()
+            rec = trial_record(label, cfg.task, magnitude, t, cfg, i % cfg.seeds)
+            rec["preset"] = cfg.oracle_preset if name == "oracle" else (cfg.preset if name in DYNAMICS else "")
+            rec["planner"] = cfg.planner.describe() if name in PLANNERS else ""
+            rec["terminal_value"] = ctrl.terminal if name in PLANNERS else ""
+            records.append(rec)
+            if trials_path is not None:
+                trials_path.parent.mkdir(parents=True, exist_ok=True)
+                with trials_path.open("a") as f:
+                    f.write(json.dumps(rec) + "\n")
+            if progress:
+                print(json.dumps({k: rec[k] for k in ("controller", "kick", "trial", "survived", "fall_step",
+                                                      "median_hz")}), file=sys.stderr, flush=True)
+    return records
 
 
 def run(cfg: PushEvalConfig) -> list[dict[str, Any]]:
-    """Evaluate every controller; rows are written after each one when ``cfg.out`` is set."""
+    """Evaluate every controller; rows (and trials) are written as they finish when ``cfg.out`` is set."""
     if cfg.trials < 1 or cfg.seeds < 1 or cfg.before_s < 0 or cfg.after_s <= 0 or not cfg.kicks:
         raise UserError("--trials and --seeds must be >= 1, --before-s >= 0, --after-s > 0, --kicks non-empty")
     if any(k < 0 for k in cfg.kicks):
         raise UserError("--kicks must be >= 0")
-    torch.set_num_threads(max(1, cfg.threads))
-    path = None if cfg.out is None else cfg.out / ("push.json" if cfg.task == "push" else "command.json")
-    rows: list[dict[str, Any]] = []
-    if path is not None and cfg.append and path.is_file():
-        rows = json.loads(path.read_text())
     for name in cfg.controllers:
-        label = name + (cfg.label if name in DYNAMICS else "")
+        if name in PLANNERS:
+            mppi_config(cfg, name, 0)
+    torch.set_num_threads(max(1, cfg.threads))
+    stem = "push" if cfg.task == "push" else "command"
+    path = None if cfg.out is None else cfg.out / f"{stem}.json"
+    trials_path = None if cfg.out is None else cfg.out / f"{stem}_trials.jsonl"
+    records: list[dict[str, Any]] = []
+    if trials_path is not None:
+        if cfg.append:
+            records = read_trials(trials_path)
+        elif trials_path.is_file():
+            trials_path.unlink()
+    done = {(r["controller"], float(r["kick"]), int(r["trial"])) for r in records
+            if r["controller"] in {label_of(cfg, n) for n in cfg.controllers} and r["trial"] < cfg.trials}
+    names = {(label_of(cfg, n), float(k)) for n in cfg.controllers for k in cfg.kicks}
+    for name in cfg.controllers:
         t0 = time.perf_counter()
-        new = evaluate(cfg, name)
-        redone = {(r["controller"], r["kick"]) for r in new}
-        rows = [r for r in rows if (r["controller"], r["kick"]) not in redone] + new
+        records += evaluate(cfg, name, trials_path=trials_path, done=done)
         if path is not None:
-            write_rows(path, rows)
-        print(f"{label}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            write_rows(path, summarise_records(records))
+        print(f"{label_of(cfg, name)}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    rows = summarise_records([r for r in records if (r["controller"], float(r["kick"])) in names
+                              and r["trial"] < cfg.trials])
+    for row in rows:
+        print(json.dumps(row), flush=True)
     if path is not None:
-        (path.with_suffix(".config.json")).write_text(json.dumps(asdict(cfg), default=str, indent=1))
+        write_rows(path, summarise_records(records))
+        path.with_suffix(".config.json").write_text(json.dumps(asdict(cfg), default=str, indent=1))
     return rows
 
 

@@ -228,7 +228,9 @@ class LearnedWorld:
         alive = torch.ones(num, dtype=torch.bool)
         actions, rewards, xyz, states = [], [], [q[:, :3]], []
         tail = torch.zeros(num)
-        for k in range(horizon + self.bootstrap_steps):
+        window = horizon + self.bootstrap_steps
+        fall_step = torch.full((num,), window, dtype=torch.long)  # issue 22: the fall-aware objective
+        for k in range(window):
             def obs_of(
                 p: int, q: Tensor = q, qd: Tensor = qd, prev: Tensor = prev_action, ph: Tensor = phase
             ) -> Tensor:
@@ -263,6 +265,7 @@ class LearnedWorld:
             r = self.reward(StepBatch(q, qd, a, command, prev_action, phase, q_next, qd_next))
             q, qd = q_next, qd_next
             fell = fallen(q) & alive
+            fall_step = torch.where(fell, torch.full_like(fall_step, k), fall_step)
             r = torch.where(alive, r, torch.zeros_like(r)) + self.termination_penalty * fell
             alive = alive & ~fell
             err_past, vel_past = err[:, : HISTORY - 1], vel[:, : HISTORY - 1]
@@ -286,6 +289,8 @@ class LearnedWorld:
             terminal_value=value,
             base_xyz=torch.stack(xyz, 1),
             states=torch.stack(states, 1),
+            fall_step=fall_step,
+            window=window,
         )
 
     @torch.no_grad()
