@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
+import tyro
 
 from learners.registry import DYNAMICS_VARIANTS, DynamicsVariant
 from pipeline.cliutil import emit, entry_point, parse
@@ -30,9 +31,9 @@ from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
 from planners.controller import Controller, obs_config_for
 from planners.loading import LocalSource, load_components
-from planners.mppi import MPPIConfig
+from planners.mppi import PresetName
+from planners.options import PlannerOptions
 from planners.service import hz_stats
-from planners.world import Bootstrap
 
 BenchVariant = Literal[DynamicsVariant, "oracle"]
 
@@ -43,7 +44,7 @@ class PlannerBenchConfig:
 
     variants: tuple[BenchVariant, ...] = DYNAMICS_VARIANTS
     """Dynamics variants to time (``oracle`` = MuJoCo as the model)."""
-    presets: tuple[Literal["default", "realtime", "oracle", "oracle_fast", "test"], ...] = ("realtime", "default")
+    presets: tuple[PresetName, ...] = ("realtime", "default")
     """MPPI presets to time."""
     steps: int = 50
     """Timed control steps per (variant, preset) for presets faster than 0.05 s per plan."""
@@ -55,10 +56,8 @@ class PlannerBenchConfig:
     """Use trained checkpoints from here where they exist."""
     threads: int = 1
     """torch threads."""
-    bootstrap: Bootstrap = "value"
-    """Terminal value of the learned world (``value``, ``policy``, ``policy_value``)."""
-    bootstrap_steps: int = 0
-    """π_θ steps of the bootstrap."""
+    planner: Annotated[PlannerOptions, tyro.conf.OmitArgPrefixes] = field(default_factory=PlannerOptions)
+    """MPPI knobs on top of every preset (``--horizon``, ``--samples``, ``--terminal-value``, ...)."""
     seed: int = 0
 
 
@@ -66,13 +65,12 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
     """Time ``plan()`` over a short closed loop; returns the JSON record."""
     source = LocalSource(cfg.checkpoints) if cfg.checkpoints.is_dir() else None
     comps = load_components(variant, source, allow_random=True, want_estimator=False)
-    mppi = MPPIConfig.preset(preset, seed=cfg.seed)
-    sample_steps = mppi.samples * mppi.iterations * mppi.horizon
+    mppi = cfg.planner.mppi(preset, seed=cfg.seed)
+    sample_steps = mppi.samples * mppi.iterations * mppi.window
     steps = cfg.steps if sample_steps <= 2000 else cfg.slow_steps
     env = Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed, obs=obs_config_for(comps),
                                 commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
-    boot = {} if variant == "oracle" else {"bootstrap": cfg.bootstrap, "bootstrap_steps": cfg.bootstrap_steps}
-    ctrl = Controller(variant, comps, mppi, env, privileged=True, **boot)  # type: ignore[arg-type]
+    ctrl = Controller(variant, comps, mppi, env, privileged=True)
     env.reset()
     cmd = np.array([0.5, 0.0, 0.0])
     times: list[float] = []
@@ -106,7 +104,10 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         "iterations": mppi.iterations,
         "policy_trajectories": mppi.policy_trajectories,
         "falls": falls,
-        "bootstrap": f"{cfg.bootstrap}:{cfg.bootstrap_steps}",
+        "terminal_value": ctrl.terminal,
+        "value_steps": mppi.value_steps if ctrl.terminal.endswith("rollout") else 0,
+        "objective": mppi.objective,
+        "options": cfg.planner.describe(),
         "threads": torch.get_num_threads(),
         "wall_s": time.perf_counter() - t_start,
         "cpu": platform.processor() or platform.machine(),

@@ -30,8 +30,7 @@ from pipeline.sim import go1_constants as go1
 from pipeline.sim.config import ObsConfig
 from planners.controller import Controller, obs_config_for
 from planners.loading import DYNAMICS, Components, LocalSource, load_components
-from planners.mppi import PRESETS, MPPIConfig, PresetName
-from planners.world import Bootstrap
+from planners.mppi import PRESETS, MPPIConfig, PresetName, TerminalValue
 
 PLANNER_VARIANTS: tuple[str, ...] = tuple(v for v in PLAN_VARIANTS if v != EXPERT)
 """What ``--variant`` may name: ``loco plan``'s controllers but the expert (``loco collect --policy expert``
@@ -56,10 +55,10 @@ class PlannerPolicyConfig:
     """Override the preset's scale-free τ."""
     output: Literal["best", "sample", "mean"] | None = None
     """Override the preset's output choice."""
-    bootstrap: Bootstrap = "value"
-    """Terminal value of the learned world: ``value`` V_θ, ``policy`` a π_θ rollout in the model, or both."""
-    bootstrap_steps: int = 0
-    """π_θ steps of the bootstrap (``policy`` / ``policy_value``)."""
+    terminal_value: TerminalValue | None = None
+    """Override the preset's terminal value (``none``, ``learned``, ``model-rollout``, ``oracle-rollout``)."""
+    value_steps: int | None = None
+    """Override the preset's N, the policy steps of a rollout terminal value."""
     privileged: bool = False
     """Plan from the true state instead of the estimator's."""
     threads: int = 1
@@ -74,8 +73,8 @@ def check_planner_config(cfg: PlannerPolicyConfig) -> None:
         raise UserError(f"unknown MPPI preset {cfg.preset!r}; choose one of {', '.join(sorted(PRESETS))}")
     if cfg.version != "latest" and not cfg.version.isdigit():
         raise UserError(f"--version must be an int or 'latest', got {cfg.version!r}")
-    if cfg.bootstrap_steps < 0 or cfg.threads < 0:
-        raise UserError("--bootstrap-steps and --threads must be >= 0")
+    if (cfg.value_steps is not None and cfg.value_steps < 1) or cfg.threads < 0:
+        raise UserError("--value-steps must be >= 1 and --threads >= 0")
     if cfg.temperature is not None and cfg.temperature <= 0:
         raise UserError("--temperature must be > 0")
     if not Path(cfg.checkpoints).is_dir() and cfg.variant != "oracle":
@@ -123,9 +122,13 @@ class PlannerPolicy:
         over: dict[str, Any] = {"seed": self.seed + i}
         if self.cfg.temperature is not None:
             over["temperature"] = self.cfg.temperature
-        if self.cfg.output is not None:
-            over["output"] = self.cfg.output
-        return MPPIConfig.preset(self.cfg.preset, **over)
+        for name in ("output", "terminal_value", "value_steps"):
+            if getattr(self.cfg, name) is not None:
+                over[name] = getattr(self.cfg, name)
+        try:
+            return MPPIConfig.preset(self.cfg.preset, **over)
+        except ValueError as err:
+            raise UserError(f"planner options: {err}") from None
 
     def bind(self, env: Any) -> None:
         """Build one controller per robot of ``env`` (a ``Go1BatchEnv`` with :attr:`obs_config`)."""
@@ -133,8 +136,7 @@ class PlannerPolicy:
             raise ValueError("the env's observation config is not the planner's (build it with policy.obs_config)")
         self.close()
         self.controllers = [
-            Controller(self.cfg.variant, self.comps, self._mppi(i), env, privileged=self.cfg.privileged,
-                       bootstrap=self.cfg.bootstrap, bootstrap_steps=self.cfg.bootstrap_steps, index=i)
+            Controller(self.cfg.variant, self.comps, self._mppi(i), env, privileged=self.cfg.privileged, index=i)
             for i in range(env.num_envs)
         ]
         self.env = env

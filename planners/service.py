@@ -26,7 +26,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 import torch
@@ -45,9 +45,9 @@ from pipeline.sim.env import Go1BatchEnv
 from pipeline.sim.frames import to_heading_frame
 from planners.controller import Controller, StepInfo, obs_config_for, warm_policy
 from planners.loading import Components, LocalSource, Source, ZenohSource, load_components
-from planners.mppi import MPPIConfig, PresetName
+from planners.mppi import PresetName
+from planners.options import PlannerOptions
 from planners.rerun_trace import PlanTrace
-from planners.world import Bootstrap
 
 Variant = PlanVariant
 
@@ -94,15 +94,8 @@ class PlanConfig:
     """Directory for the JSON evaluation records (default ``<run>/plan`` with a run folder)."""
     seed: int = 0
     """Seed of the env (initial yaw, joint noise) and of the planner's noise."""
-    temperature: float | None = None
-    """Override the preset's scale-free τ."""
-    output: Literal["best", "sample", "mean"] | None = None
-    """Override the preset's output choice (best candidate, score-sampled elite, elite mean)."""
-    bootstrap: Bootstrap = "value"
-    """Terminal value of the learned world: ``value`` V_θ, ``policy`` the reward of a π_θ rollout
-    in the model, ``policy_value`` both."""
-    bootstrap_steps: int = 0
-    """π_θ steps of the bootstrap (``policy`` / ``policy_value``)."""
+    planner: Annotated[PlannerOptions, tyro.conf.OmitArgPrefixes] = field(default_factory=PlannerOptions)
+    """MPPI knobs on top of the preset (``--horizon``, ``--samples``, ``--terminal-value``, ...)."""
     push: PushKind = "none"
     """Random pushes during the episodes: ``force`` impulses or ``kick`` base-velocity changes
     (for a fixed kick schedule and survival rates use ``loco eval-push``)."""
@@ -153,8 +146,7 @@ class Evaluator:
     def __init__(self, cfg: PlanConfig, variant: str, source: Source | None, trace: PlanTrace | None) -> None:
         self.cfg, self.variant, self.source, self.trace = cfg, variant, source, trace
         self.preset = cfg.preset or ("oracle" if variant == "oracle" else "default")
-        over = {k: v for k, v in (("temperature", cfg.temperature), ("output", cfg.output)) if v is not None}
-        self.mppi = MPPIConfig.preset(self.preset, seed=cfg.seed, **over)
+        self.mppi = cfg.planner.mppi(self.preset, seed=cfg.seed)
         self.comps = self._load()
         self.global_step = 0
         self.fallbacks: list[str] = []
@@ -169,8 +161,7 @@ class Evaluator:
                             obs=obs_config_for(self.comps), commands=CommandConfig(resample_s=1e12, zero_prob=0.0),
                             randomization=with_pushes(RandomizationConfig(), self.cfg.push, self.cfg.push_interval_s))
         env = Go1BatchEnv(env_cfg)
-        return env, Controller(self.variant, self.comps, self.mppi, env, privileged=self.cfg.privileged,
-                               bootstrap=self.cfg.bootstrap, bootstrap_steps=self.cfg.bootstrap_steps)
+        return env, Controller(self.variant, self.comps, self.mppi, env, privileged=self.cfg.privileged)
 
     def _maybe_follow(self) -> str | None:
         """Reload when the source's latest dynamics checkpoint is newer; returns an event text."""

@@ -145,8 +145,9 @@ def test_policy_centre_samples_around_the_policy_and_keeps_the_old_plan() -> Non
     random = seen[-1]  # the policy rollouts come first, then one batch of Gaussian samples
     assert random.shape == (64, 4, 2)
     assert torch.equal(random[0], torch.full((4, 2), 0.5))  # the shifted previous plan is a candidate
-    torch.testing.assert_close(random[1:].mean(0), policy, atol=0.03, rtol=0)  # the rest sit around π
-    assert float((random[1:] - policy).std()) == pytest.approx(0.05, rel=0.2)
+    assert torch.equal(random[1], torch.zeros(4, 2))  # the nominal stance (a root without a previous action)
+    torch.testing.assert_close(random[2:].mean(0), policy, atol=0.03, rtol=0)  # the rest sit around π
+    assert float((random[2:] - policy).std()) == pytest.approx(0.05, rel=0.2)
 
 
 def test_policy_centre_needs_policy_trajectories() -> None:

@@ -44,12 +44,18 @@ def test_tiny_push_run_counts_survivors(tmp_path: Path, capsys: pytest.CaptureFi
     assert by_kick[0.0]["rmse_after"] < by_kick[4.0]["rmse_after"]
     saved = json.loads((tmp_path / "push.json").read_text())
     assert saved == rows
-    for key in ("controller", "kick", "survival", "n", "rmse_after", "median_hz"):
+    for key in ("controller", "kick", "survival", "n", "rmse_after", "median_hz", "survival_ci95"):
         assert key in saved[0]
-    # re-measuring one kick replaces that row only; the other kick's row stays
-    again = run(replace(cfg, kicks=(4.0,), trials=2, seeds=1))
-    assert sorted((r["kick"], r["n"]) for r in again) == [(0.0, 4), (4.0, 2)]
-    assert json.loads((tmp_path / "push.json").read_text()) == again
+    trials = [json.loads(line) for line in (tmp_path / "push_trials.jsonl").read_text().splitlines()]
+    assert len(trials) == 8 and {t["trial"] for t in trials} == {0, 1, 2, 3}
+    # a rerun resumes: finished trials are skipped, new ones appended
+    again = run(replace(cfg, kicks=(4.0,), trials=5))
+    assert [(r["kick"], r["n"]) for r in again] == [(4.0, 5)]
+    assert len((tmp_path / "push_trials.jsonl").read_text().splitlines()) == 9
+    # --no-append starts over
+    fresh = run(replace(cfg, kicks=(4.0,), trials=2, append=False))
+    assert [(r["kick"], r["n"]) for r in fresh] == [(4.0, 2)]
+    assert json.loads((tmp_path / "push.json").read_text()) == fresh
     # bad input is one line, exit 2
     capsys.readouterr()
     assert loco(["eval-push", "--trials", "0", "--checkpoints", str(root)]) == 2
@@ -152,3 +158,27 @@ def test_pooling_disjoint_eval_sets_counts_every_trial() -> None:
     assert row["rmse_after"] == pytest.approx(np.sqrt(0.1)) and row["median_hz"] == pytest.approx(75.0)
     with pytest.raises(ValueError, match="1 of 2 eval sets"):
         pool_eval_sets([a], [])
+
+
+def test_paired_trials_meet_identical_kicked_states(tmp_path: Path) -> None:
+    """Every controller gets the same kicked state per trial (the expert drives until the kick), different
+    trials get different states, and the rows carry the paired comparison against the expert."""
+    root = tmp_path / "ckpt"
+    root.mkdir()
+    from planners.options import PlannerOptions
+
+    cfg = PushEvalConfig(checkpoints=root, controllers=("expert", "oracle"), kicks=(0.8,), trials=3, seeds=1,
+                         before_s=0.3, after_s=0.1, out=tmp_path, oracle_preset="oracle_fast", label=":tiny",
+                         planner=PlannerOptions(horizon=2, samples=6, policy_trajectories=2, elites=2))
+    rows = run(cfg)
+    trials = [json.loads(line) for line in (tmp_path / "push_trials.jsonl").read_text().splitlines()]
+    by = {(t["controller"], t["trial"]): t for t in trials}
+    for i in range(3):
+        a, b = by[("expert", i)], by[("oracle:tiny", i)]
+        assert a["state_sha"] == b["state_sha"] and a["phase"] == b["phase"] and a["side"] == b["side"]
+        assert a["before_steps"] == b["before_steps"]
+    assert len({by[("expert", i)]["state_sha"] for i in range(3)}) == 3
+    oracle = next(r for r in rows if r["controller"] == "oracle:tiny")
+    assert oracle["vs_expert"]["n"] == 3 and 0.0 < oracle["vs_expert"]["mcnemar_p"] <= 1.0
+    lo, hi = oracle["survival_ci95"]
+    assert lo <= oracle["survival"] <= hi
