@@ -121,7 +121,8 @@ def test_mcnemar_issue_values() -> None:
 KNOBS = [("--horizon", "7", "horizon", 7), ("--samples", "40", "samples", 40), ("--iterations", "3", "iterations", 3),
          ("--std-source", "fixed", "std_source", "fixed"), ("--init-std", "0.4", "init_std", 0.4),
          ("--knots", "3", "knots", 3), ("--terminal-value", "model-rollout", "terminal_value", "model-rollout"),
-         ("--value-steps", "11", "value_steps", 11), ("--elites", "5", "elites", 5), ("--output", "best", "output", "best"),
+         ("--value-steps", "11", "value_steps", 11), ("--elites", "5", "elites", 5),
+         ("--output", "best", "output", "best"),
          ("--objective", "env", "objective", "env"), ("--policy-trajectories", "3", "policy_trajectories", 3)]
 
 

@@ -12,9 +12,9 @@ from pipeline.sim.env import Go1BatchEnv
 from planners.adapters import ExpertAdapter
 from planners.components import ObsLayout, TrackingReward
 from planners.controller import true_canonical
-from planners.loading import load_expert, LocalSource
-from planners.mujoco_model import MujocoDynamics
+from planners.loading import LocalSource, load_expert
 from planners.mppi import discounted_returns
+from planners.mujoco_model import MujocoDynamics
 from planners.oracle import MujocoWorld, OracleRoot
 from planners.world import LearnedWorld, Root
 
