@@ -7,8 +7,11 @@ For every (variant, preset) it runs a short closed loop in MuJoCo (one robot, pr
     {"bench": "planner", "variant": "lnn_fd", "preset": "realtime", "median_hz": ..., "p25_hz": ...,
      "p75_hz": ..., "min_hz": ..., "max_hz": ..., "steps": ..., "weights": "trained"|"random", ...}
 
-``weights`` says whether the dynamics came from a checkpoint under ``--checkpoints`` or are
-untrained but correctly shaped (timing does not depend on the weights' values). The ``*_hz``
+``gflops`` is the plan's achieved rate (FLOPs of one ``plan()`` counted by torch's
+``FlopCounterMode``, i.e. the MLP matmuls, over its median wall time; MuJoCo's physics is not
+counted) and ``gflops_fraction`` that over a dense 512² float32 matmul timed in the same run on the
+same threads (``matmul_gflops``). ``weights`` says whether the dynamics came from a checkpoint under
+``--checkpoints`` or are untrained but correctly shaped (timing does not depend on the weights' values). The ``*_hz``
 fields are wall clock; ``cpu_median_hz`` uses the process's CPU time, i.e. what the plan costs on
 an idle core (the machines are shared, so compare variants within one run).
 """
@@ -90,7 +93,9 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         if out.done[0]:
             falls += int(out.terminated[0])
             ctrl.reset()
+    flops = plan_flops(ctrl)
     ctrl.close()
+    plan_s = float(np.median(times)) if times else float("nan")
     return {
         "bench": "planner",
         "variant": variant,
@@ -108,10 +113,35 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         "value_steps": mppi.value_steps if ctrl.terminal.endswith("rollout") else 0,
         "objective": mppi.objective,
         "options": cfg.planner.describe(),
+        "window": mppi.window,
+        "gflop_per_plan": flops / 1e9,
+        "gflops": flops / 1e9 / plan_s,
         "threads": torch.get_num_threads(),
         "wall_s": time.perf_counter() - t_start,
         "cpu": platform.processor() or platform.machine(),
     }
+
+
+def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
+    """GFLOP/s of a dense float32 ``(n, n) @ (n, n)`` matmul on this process's torch threads (best of
+    ``repeats``): the same-run yardstick of the planner's achieved rate."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 / best / 1e9
+
+
+def plan_flops(ctrl: Controller) -> float:
+    """FLOPs of one ``plan()`` (torch's FlopCounterMode: matmuls and convolutions, the MLP work)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        ctrl.act()
+    return float(counter.get_total_flops())
 
 
 @entry_point("loco bench planner")
@@ -121,5 +151,7 @@ def main(argv: list[str]) -> int:
     torch.set_num_threads(max(1, cfg.threads))
     for preset in cfg.presets:
         for variant in cfg.variants:
-            emit(bench_one(variant, preset, cfg))
+            rec = bench_one(variant, preset, cfg)
+            peak = matmul_gflops()  # measured beside each record: the load changes over a run
+            emit({**rec, "matmul_gflops": peak, "gflops_fraction": rec["gflops"] / peak})
     return 0

@@ -176,7 +176,8 @@ PRESETS: dict[str, MPPIConfig] = {
     "oracle_value": MPPIConfig(horizon=3, samples=24, iterations=1, elites=8, policy_trajectories=8, center="policy",
                                std_source="policy", terminal_value="oracle-rollout", value_steps=25),
     # learned MPPI that looks ahead: H 3 + π_θ rolled 25 steps in the learned model, V_θ at the end
-    "learned_value": MPPIConfig(horizon=3, samples=48, iterations=1, elites=12, policy_trajectories=16,
+    # (24 samples: 24 x 28 model steps per plan, a fifth of a CPU core's second on the p22 machine)
+    "learned_value": MPPIConfig(horizon=3, samples=24, iterations=1, elites=8, policy_trajectories=8,
                                 center="policy", std_source="policy", output="best",
                                 terminal_value="model-rollout", value_steps=25),
     # long horizon, no value (for comparison with the value presets)
