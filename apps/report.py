@@ -245,6 +245,8 @@ def _disturbance_section(eval_dir: Path, kstep: list[dict[str, Any]], out: Path)
         push_report.survival_figure(rows, out / fig)
         drawn[fig] = True
         md += ["", f"## {title} (`loco eval-push`)", "", push_report.markdown_table(rows), ""]
+        if any("survival_ci95" in r for r in rows):  # paired trials (issue 22): intervals and McNemar p
+            md += ["Paired (every controller met the same kicked states):", "", push_report.paired_table(rows), ""]
         if errors:
             rc = push_report.rank_correlation(rows, errors)
             md.append(f"Rank correlation of survival with the 25-step open-loop state error: {json.dumps(rc)}")

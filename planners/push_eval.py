@@ -160,22 +160,31 @@ def _step(env: Go1BatchEnv, driver: Controller, others: list[Controller], cmd: n
     return info, out
 
 
-def run_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, magnitude: float,
-              rng: np.random.Generator, driver: Controller | None = None, index: int = 0) -> Trial:
-    """Reset, walk under ``driver`` (default ``ctrl``), disturb, walk on under ``ctrl``; see the module
-    docstring. Falls before the disturbance return ``fell_before`` (the trial does not count)."""
-    driver = driver if driver is not None else ctrl
+@dataclass
+class Kicked:
+    """The instant right after the disturbance: the command now in force and the trial's identity."""
+
+    command: np.ndarray
+    state_sha: str
+    phase: float
+    side: float
+    before_steps: int
+    fell_before: bool = False
+
+
+def walk_to_kick(env: Go1BatchEnv, ctrl: Controller, driver: Controller, cfg: PushEvalConfig, magnitude: float,
+                 rng: np.random.Generator) -> Kicked:
+    """Reset, walk under ``driver`` (``ctrl`` observing) for ``before_s`` + a random part of a gait period,
+    then apply the disturbance; the env is left at the kicked state."""
     env.reset()
     ctrl.reset()
     driver.reset()
-    dt = env.ctrl_dt
-    before = round((cfg.before_s + rng.uniform(0.0, env.cfg.obs.gait_period_s)) / dt)
-    after = round(cfg.after_s / dt)
+    before = round((cfg.before_s + rng.uniform(0.0, env.cfg.obs.gait_period_s)) / env.ctrl_dt)
     cmd = np.asarray(cfg.command, dtype=np.float64)
     for _ in range(before):
         _, out = _step(env, driver, [ctrl], cmd)
         if out.terminated[0]:
-            return Trial(False, [], [], index=index, before_steps=before, fell_before=True)
+            return Kicked(cmd, "", 0.0, 0.0, before, fell_before=True)
     sha, phase = state_sha(env), float(env.phase[0])
     quat = env.qpos[0, 3:7]
     yaw = float(np.arctan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)))
@@ -185,6 +194,19 @@ def run_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, magnitude
         env.kick(np.array([0]), dv[None])
     else:
         cmd = cmd + dv
+    return Kicked(cmd, sha, phase, side, before)
+
+
+def run_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, magnitude: float,
+              rng: np.random.Generator, driver: Controller | None = None, index: int = 0) -> Trial:
+    """Reset, walk under ``driver`` (default ``ctrl``), disturb, walk on under ``ctrl``; see the module
+    docstring. Falls before the disturbance return ``fell_before`` (the trial does not count)."""
+    driver = driver if driver is not None else ctrl
+    kicked = walk_to_kick(env, ctrl, driver, cfg, magnitude, rng)
+    after = round(cfg.after_s / env.ctrl_dt)
+    if kicked.fell_before:
+        return Trial(False, [], [], index=index, before_steps=kicked.before_steps, fell_before=True)
+    cmd, sha, phase, side, before = kicked.command, kicked.state_sha, kicked.phase, kicked.side, kicked.before_steps
     err_sq: list[float] = []
     control_s: list[float] = []
     for k in range(after):
@@ -300,6 +322,18 @@ def _load(cfg: PushEvalConfig, name: str) -> Components:
     return load_components(name, source, want_estimator=not cfg.privileged)
 
 
+def trial_env(cfg: PushEvalConfig, i: int, driver_comps: Components) -> Go1BatchEnv:
+    """The env of trial ``i`` (seed ``cfg.seed + i``; the pre-kick driver's observation)."""
+    return Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed + i, episode_s=cfg.before_s + cfg.after_s + 1.0,
+                                 obs=obs_config_for(driver_comps),
+                                 commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
+
+
+def trial_rng(cfg: PushEvalConfig, i: int, magnitude: float) -> np.random.Generator:
+    """The generator of trial ``i``'s gait phase and kick side at ``magnitude``."""
+    return np.random.default_rng([cfg.seed, i, round(magnitude * 1000)])
+
+
 def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path: Path | None = None,
              done: set[tuple[str, float, int]] | None = None) -> list[dict[str, Any]]:
     """Per-trial records of controller ``name`` at every magnitude (appended to ``trials_path`` as
@@ -314,13 +348,11 @@ def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path:
             if done is not None and (label, float(magnitude), i) in done:
                 continue
             seed = cfg.seed + i
-            env = Go1BatchEnv(EnvConfig(num_envs=1, seed=seed, episode_s=cfg.before_s + cfg.after_s + 1.0,
-                                        obs=obs_config_for(driver_comps),
-                                        commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
+            env = trial_env(cfg, i, driver_comps)
             ctrl = Controller(name, comps, mppi_config(cfg, name, seed), env, privileged=cfg.privileged)
             driver = ctrl if cfg.pre_kick == name else Controller(
                 cfg.pre_kick, driver_comps, mppi_config(cfg, cfg.pre_kick, seed), env, privileged=cfg.privileged)
-            rng = np.random.default_rng([cfg.seed, i, round(magnitude * 1000)])
+            rng = trial_rng(cfg, i, magnitude)
             try:
                 t = run_trial(env, ctrl, cfg, magnitude, rng, driver, index=i)
             finally:

@@ -2,7 +2,9 @@
 
 :func:`survival_figure` draws survival against disturbance magnitude, one curve per controller,
 with the spread over seed groups as error bars; :func:`markdown_table` gives the same rows as a table
-(survival mean ± std over seed groups, n, RMSE after, median Hz). ``loco report`` can call both.
+(survival mean ± std over seed groups, n, RMSE after, median Hz), :func:`paired_table` the paired
+statistics of ``loco eval-push``'s rows (Clopper–Pearson interval, rescued / lost and McNemar p
+against the expert and π_θ). ``loco report`` can call them.
 
 Over several *training* seeds (one ``push.json`` per seed's checkpoints), :func:`merge_training_seeds`
 pools the rows of each (controller, kick) into one row whose spread is the std over training seeds,
@@ -84,6 +86,31 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
             else:
                 line += f" | {r['median_hz']:.0f} |" + (" eval seed groups |" if pooled else "")
             lines.append(line)
+    return "\n".join(lines)
+
+
+def _vs(r: dict[str, Any], ref: str) -> str:
+    c = r.get(f"vs_{ref}")
+    if not c:
+        return "–"
+    return f"+{c['rescued']} / −{c['lost']}, p {c['mcnemar_p']:.3g}"
+
+
+def paired_table(rows: list[dict[str, Any]]) -> str:
+    """One line per (controller, kick) of a paired run: survived / n with the Clopper–Pearson 95 %
+    interval, rescued / lost and the exact McNemar p against the expert and against π_θ, median fall
+    step, RMSE after and median Hz. Rows without paired fields (older runs) show ``–`` there."""
+    lines = ["| controller | kick (m/s) | survived | 95 % CI | vs expert: rescued / lost, McNemar p | "
+             "vs π_θ | median fall step | lin. RMSE after (m/s) | median Hz |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, rs in _by_controller(rows).items():
+        for r in rs:
+            ci = r.get("survival_ci95")
+            ci_s = f"{ci[0]:.2f}–{ci[1]:.2f}" if ci else "–"
+            fall = r.get("fall_step_median")
+            lines.append(f"| {name} | {r['kick']:.2f} | {r.get('survived', round(r['survival'] * r['n']))}/{r['n']} | "
+                         f"{ci_s} | {_vs(r, 'expert')} | {_vs(r, 'policy')} | "
+                         f"{'–' if fall is None else f'{fall:.0f}'} | {r['rmse_after']:.3f} | {r['median_hz']:.1f} |")
     return "\n".join(lines)
 
 
