@@ -138,6 +138,7 @@ class Controller:
         self.world: Any = None
         self.planner: MPPI | None = None
         self.terminal = mppi.resolved_terminal(oracle=variant == "oracle")
+        self.reward_kind = mppi.reward
         if variant in DYNAMICS:
             if self.terminal == "oracle-rollout":
                 raise UserError("--terminal-value oracle-rollout simulates MuJoCo: only for the oracle controller")
@@ -146,7 +147,8 @@ class Controller:
             self.world = LearnedWorld(
                 comps.dynamics,  # type: ignore[arg-type]
                 actuator=comps.actuator,  # type: ignore[arg-type]
-                reward=DreamerReward(comps.dreamer) if comps.dreamer is not None else None,
+                reward=DreamerReward(comps.dreamer) if comps.dreamer is not None and mppi.reward == "learned"
+                else TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
                 value=value,
                 policy=self.policy,
                 input_kind="com_context" if variant == "lnn_com" else "torque",
@@ -179,7 +181,8 @@ class Controller:
         return {
             "dynamics": "mujoco" if self.variant == "oracle" else c.origin.get("dynamics", "none"),
             "actuator": c.origin.get("actuator", "none") if c.actuator is not None else "pd (closed form)",
-            "reward": c.origin.get("dreamer", "") if c.dreamer is not None else "tracking (closed form)",
+            "reward": c.origin.get("dreamer", "") if c.dreamer is not None and self.reward_kind == "learned"
+            else "tracking (closed form)",
             "value": self.terminal if self.terminal not in ("learned",) else (
                 c.origin.get("dreamer", "") if c.dreamer is not None else "zero"),
             "warm_policy": self.policy_name,

@@ -101,6 +101,10 @@ class MPPIConfig:
     ``oracle-rollout``; ``auto``: ``learned`` for learned worlds, ``none`` for the oracle)."""
     value_steps: int = 25
     """N, the policy steps of ``model-rollout`` / ``oracle-rollout`` after the horizon (unused otherwise)."""
+    reward: Literal["learned", "tracking"] = "learned"
+    """Reward of a learned world: ``learned``, r_θ; ``tracking``, the env's closed-form state terms on the
+    predicted states (:class:`planners.components.TrackingReward`, the expert's scales). The oracle
+    always uses the closed form."""
     structured: bool = True
     """Add the structured candidates to the first iteration: hold the current targets (the previous
     action repeated), the nominal stance (zero actions), the shifted previous plan, π's rollout."""

@@ -49,6 +49,8 @@ class PlannerOptions:
     """Applied sequence: the ``best`` candidate, a score-``sample``d elite or the elite ``mean``."""
     temperature: float | None = None
     """τ of the scale-free elite scores."""
+    reward: Literal["learned", "tracking"] | None = None
+    """Learned worlds' reward: r_θ (``learned``) or the closed-form tracking terms on predicted states."""
     structured: bool | None = None
     """Structured candidates (hold targets, nominal stance, shifted plan) in the first iteration."""
 

@@ -122,7 +122,7 @@ KNOBS = [("--horizon", "7", "horizon", 7), ("--samples", "40", "samples", 40), (
          ("--std-source", "fixed", "std_source", "fixed"), ("--init-std", "0.4", "init_std", 0.4),
          ("--knots", "3", "knots", 3), ("--terminal-value", "model-rollout", "terminal_value", "model-rollout"),
          ("--value-steps", "11", "value_steps", 11), ("--elites", "5", "elites", 5),
-         ("--output", "best", "output", "best"),
+         ("--output", "best", "output", "best"), ("--reward", "tracking", "reward", "tracking"),
          ("--objective", "env", "objective", "env"), ("--policy-trajectories", "3", "policy_trajectories", 3)]
 
 

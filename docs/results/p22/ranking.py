@@ -118,7 +118,7 @@ def main() -> None:
         # open-loop model error along π_θ's MuJoCo rollout (the same actions)
         pred = worlds["learned_V"].rollout(l_root, base.actions)
         true_s, pred_s = base.states[0], pred.states[0]  # (h + n, 36): q (18), qd (18)
-        for kk in (1, 10, 25):
+        for kk in (k_ for k_ in (1, 10, 25) if k_ <= true_s.shape[0]):
             j = kk - 1
             err["height"][kk].append(float(abs(pred_s[j, 2] - true_s[j, 2])))
             err["roll_pitch"][kk].append(float((pred_s[j, 3:5] - true_s[j, 3:5]).norm()))
@@ -133,7 +133,7 @@ def main() -> None:
         "spearman_rho_vs_oracle": {k: {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))}
                                    for k, v in rho.items()},
         "top_pick_regret": {k: {"mean": float(np.mean(v)), "std": float(np.std(v))} for k, v in regret.items()},
-        "open_loop_error": {q: {str(kk): float(np.mean(v)) for kk, v in d.items()} for q, d in err.items()},
+        "open_loop_error": {q: {str(kk): float(np.mean(v)) for kk, v in d.items() if v} for q, d in err.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1))
