@@ -7,8 +7,11 @@ For every (variant, preset) it runs a short closed loop in MuJoCo (one robot, pr
     {"bench": "planner", "variant": "lnn_fd", "preset": "realtime", "median_hz": ..., "p25_hz": ...,
      "p75_hz": ..., "min_hz": ..., "max_hz": ..., "steps": ..., "weights": "trained"|"random", ...}
 
-``weights`` says whether the dynamics came from a checkpoint under ``--checkpoints`` or are
-untrained but correctly shaped (timing does not depend on the weights' values). The ``*_hz``
+``gflops`` is the plan's achieved rate (FLOPs of one ``plan()`` counted by torch's
+``FlopCounterMode``, i.e. the MLP matmuls, over its median wall time; MuJoCo's physics is not
+counted) and ``gflops_fraction`` that over a dense 512² float32 matmul timed in the same run on the
+same threads (``matmul_gflops``). ``weights`` says whether the dynamics came from a checkpoint under
+``--checkpoints`` or are untrained but correctly shaped (timing does not depend on the weights' values). The ``*_hz``
 fields are wall clock; ``cpu_median_hz`` uses the process's CPU time, i.e. what the plan costs on
 an idle core (the machines are shared, so compare variants within one run).
 """
@@ -17,12 +20,13 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
+import tyro
 
 from learners.registry import DYNAMICS_VARIANTS, DynamicsVariant
 from pipeline.cliutil import emit, entry_point, parse
@@ -30,9 +34,9 @@ from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
 from planners.controller import Controller, obs_config_for
 from planners.loading import LocalSource, load_components
-from planners.mppi import MPPIConfig
+from planners.mppi import PresetName
+from planners.options import PlannerOptions
 from planners.service import hz_stats
-from planners.world import Bootstrap
 
 BenchVariant = Literal[DynamicsVariant, "oracle"]
 
@@ -43,7 +47,7 @@ class PlannerBenchConfig:
 
     variants: tuple[BenchVariant, ...] = DYNAMICS_VARIANTS
     """Dynamics variants to time (``oracle`` = MuJoCo as the model)."""
-    presets: tuple[Literal["default", "realtime", "oracle", "oracle_fast", "test"], ...] = ("realtime", "default")
+    presets: tuple[PresetName, ...] = ("realtime", "default")
     """MPPI presets to time."""
     steps: int = 50
     """Timed control steps per (variant, preset) for presets faster than 0.05 s per plan."""
@@ -55,10 +59,8 @@ class PlannerBenchConfig:
     """Use trained checkpoints from here where they exist."""
     threads: int = 1
     """torch threads."""
-    bootstrap: Bootstrap = "value"
-    """Terminal value of the learned world (``value``, ``policy``, ``policy_value``)."""
-    bootstrap_steps: int = 0
-    """π_θ steps of the bootstrap."""
+    planner: Annotated[PlannerOptions, tyro.conf.OmitArgPrefixes] = field(default_factory=PlannerOptions)
+    """MPPI knobs on top of every preset (``--horizon``, ``--samples``, ``--terminal-value``, ...)."""
     seed: int = 0
 
 
@@ -66,13 +68,12 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
     """Time ``plan()`` over a short closed loop; returns the JSON record."""
     source = LocalSource(cfg.checkpoints) if cfg.checkpoints.is_dir() else None
     comps = load_components(variant, source, allow_random=True, want_estimator=False)
-    mppi = MPPIConfig.preset(preset, seed=cfg.seed)
-    sample_steps = mppi.samples * mppi.iterations * mppi.horizon
+    mppi = cfg.planner.mppi(preset, seed=cfg.seed)
+    sample_steps = mppi.samples * mppi.iterations * mppi.window
     steps = cfg.steps if sample_steps <= 2000 else cfg.slow_steps
     env = Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed, obs=obs_config_for(comps),
                                 commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
-    boot = {} if variant == "oracle" else {"bootstrap": cfg.bootstrap, "bootstrap_steps": cfg.bootstrap_steps}
-    ctrl = Controller(variant, comps, mppi, env, privileged=True, **boot)  # type: ignore[arg-type]
+    ctrl = Controller(variant, comps, mppi, env, privileged=True)
     env.reset()
     cmd = np.array([0.5, 0.0, 0.0])
     times: list[float] = []
@@ -92,7 +93,9 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         if out.done[0]:
             falls += int(out.terminated[0])
             ctrl.reset()
+    flops = plan_flops(ctrl)
     ctrl.close()
+    plan_s = float(np.median(times)) if times else float("nan")
     return {
         "bench": "planner",
         "variant": variant,
@@ -106,11 +109,39 @@ def bench_one(variant: str, preset: str, cfg: PlannerBenchConfig) -> dict:
         "iterations": mppi.iterations,
         "policy_trajectories": mppi.policy_trajectories,
         "falls": falls,
-        "bootstrap": f"{cfg.bootstrap}:{cfg.bootstrap_steps}",
+        "terminal_value": ctrl.terminal,
+        "value_steps": mppi.value_steps if ctrl.terminal.endswith("rollout") else 0,
+        "objective": mppi.objective,
+        "options": cfg.planner.describe(),
+        "window": mppi.window,
+        "gflop_per_plan": flops / 1e9,
+        "gflops": flops / 1e9 / plan_s,
         "threads": torch.get_num_threads(),
         "wall_s": time.perf_counter() - t_start,
         "cpu": platform.processor() or platform.machine(),
     }
+
+
+def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
+    """GFLOP/s of a dense float32 ``(n, n) @ (n, n)`` matmul on this process's torch threads (best of
+    ``repeats``): the same-run yardstick of the planner's achieved rate."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 / best / 1e9
+
+
+def plan_flops(ctrl: Controller) -> float:
+    """FLOPs of one ``plan()`` (torch's FlopCounterMode: matmuls and convolutions, the MLP work)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        ctrl.act()
+    return float(counter.get_total_flops())
 
 
 @entry_point("loco bench planner")
@@ -120,5 +151,7 @@ def main(argv: list[str]) -> int:
     torch.set_num_threads(max(1, cfg.threads))
     for preset in cfg.presets:
         for variant in cfg.variants:
-            emit(bench_one(variant, preset, cfg))
+            rec = bench_one(variant, preset, cfg)
+            peak = matmul_gflops()  # measured beside each record: the load changes over a run
+            emit({**rec, "matmul_gflops": peak, "gflops_fraction": rec["gflops"] / peak})
     return 0
