@@ -216,13 +216,18 @@ def run_bench(cfg: PipelineBenchConfig, out_dir: Path) -> dict[str, Any]:
         "duplicates": summary["duplicates"],
         "quarantined": summary["quarantined"],
         "raw_mcap_write_transitions_per_s": round(raw_rate),
-        "write_ratio": round(recorder_rate / raw_rate, 3) if raw_rate else 0.0,
+        "write_ratio": _sig(recorder_rate / raw_rate) if raw_rate else 0.0,
         "read_mb_per_s": round(rates.archive_mb_per_s, 1),
         "raw_read_mb_per_s": round(rates.raw_mb_per_s, 1),
-        "read_ratio": round(rates.ratio, 3),
+        "read_ratio": _sig(rates.ratio),
         "floor_read_mb_per_s": round(rates.floor_mb_per_s, 1),
-        "floor_ratio": round(rates.floor_ratio, 3),
+        "floor_ratio": _sig(rates.floor_ratio),
     }
+
+
+def _sig(x: float) -> float:
+    """``x`` to 3 significant digits (a ratio of a tiny, loaded run stays > 0 instead of rounding to 0.0)."""
+    return float(f"{x:.3g}")
 
 
 @entry_point("loco bench pipeline")
