@@ -108,7 +108,9 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
     # empty / random .mcap, random-bytes run, missing path
     ("info-empty-mcap", ["info", "{root}/empty.mcap"], 1, None),
     ("info-random-mcap", ["info", "{root}/random.mcap"], 1, None),
-    ("info-junk-run", ["info", "{root}/junk"], 2, None),
+    # the manifest is derived data: a junk one is replaced by the segments (a warning), which are damaged,
+    # so the run reads like a damaged file (exit 1, as info-random-mcap)
+    ("info-junk-run", ["info", "{root}/junk"], 1, None),
     ("info-missing", ["info", "{root}/nope"], 2, None),
     ("recover-empty-mcap", ["recover", "{root}/empty.mcap", "-o", "{root}/r1.mcap"], 2, "{root}/r1.mcap"),
     ("recover-random-mcap", ["recover", "{root}/random.mcap", "-o", "{root}/r2.mcap"], 2, "{root}/r2.mcap"),
@@ -177,7 +179,12 @@ def test_bad_input_is_one_line_without_traceback(place: dict[str, Path], args: l
     done = _run(argv)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == code, (argv, done.returncode, done.stderr[-2000:])
-    assert len(lines) == 1, (argv, done.stderr[-2000:])
+    # one error line; the only other line allowed is the documented warning that an unreadable
+    # manifest.json is being replaced by the segments (the manifest is derived data)
+    errors = [line for line in lines if not line.startswith("warning: ")]
+    warnings = [line for line in lines if line.startswith("warning: ")]
+    assert len(errors) == 1, (argv, done.stderr[-2000:])
+    assert all("manifest.json is unreadable" in w for w in warnings) and len(warnings) <= 1, (argv, warnings)
     assert "Traceback" not in done.stderr and "terminate called" not in done.stderr
     if output is not None:
         assert _left_behind(Path(_fill(output, place))) == [], argv
