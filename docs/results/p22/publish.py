@@ -35,9 +35,9 @@ def figure(rows: list[dict], path: Path) -> None:
         if c:
             ax.text(i, min(1.02, r["survival_ci95"][1] + 0.02), f"+{c['rescued']}/−{c['lost']}\np {c['mcnemar_p']:.2g}",
                     ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(list(x), [r["controller"] for r in rows], rotation=25, ha="right", fontsize=8)
+    ax.set_xticks(list(x), [f"{r['controller']} (n {r['n']})" for r in rows], rotation=25, ha="right", fontsize=8)
     ax.set_ylim(0, 1.25)
-    ax.set_ylabel(f"survival of a {rows[0]['kick']:.1f} m/s kick (n = {rows[0]['n']})")
+    ax.set_ylabel(f"survival of a {rows[0]['kick']:.1f} m/s kick")
     ax.set_title("paired kicks (identical kicked states): survival, 95 % CI, rescued/lost vs expert", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
