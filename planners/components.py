@@ -203,6 +203,56 @@ class TrackingReward:
 
 
 @dataclass(frozen=True)
+class KeepOut:
+    """A keep-out disc on the ground (issue 22's ``--task keepout``): world-frame centre, radius, weight."""
+
+    center: tuple[float, float]
+    """Disc centre (x, y) in the world frame (m)."""
+    radius: float = 0.3
+    """Disc radius (m)."""
+    weight: float = 1.0
+    """Cost per control step at the disc's edge; it rises linearly to twice that at the centre."""
+
+    def __post_init__(self) -> None:
+        if self.radius <= 0 or self.weight <= 0:
+            raise ValueError(f"keep-out radius and weight must be > 0, got {self.radius}, {self.weight}")
+
+    def in_heading_frame(self, origin: np.ndarray) -> Tensor:
+        """The centre in the heading frame ``origin`` = (x, y, yaw) (the planner's canonical frame) -> (2,)."""
+        dx, dy = self.center[0] - float(origin[0]), self.center[1] - float(origin[1])
+        c, s = np.cos(-float(origin[2])), np.sin(-float(origin[2]))
+        return torch.tensor([c * dx - s * dy, s * dx + c * dy], dtype=torch.float32)
+
+    def inside(self, xy: np.ndarray) -> bool:
+        """Whether the world-frame base position ``xy`` (2,) is strictly inside the disc."""
+        return bool(np.hypot(xy[0] - self.center[0], xy[1] - self.center[1]) < self.radius)
+
+
+def keepout_cost(xy: Tensor, center: Tensor, radius: float, weight: float) -> Tensor:
+    """``weight · (1 + (radius − d) / radius)`` where the distance ``d`` of ``xy`` to ``center`` is below
+    ``radius``, else exactly 0. xy: Shape (S, 2); center: Shape (2,) -> cost Shape (S,)."""
+    d = (xy - center).norm(dim=1)
+    return torch.where(d < radius, weight * (1.0 + (radius - d) / radius), torch.zeros_like(d))
+
+
+@dataclass
+class KeepOutReward:
+    """``base(step) − keepout_cost(q_next's base xy)``: the disc's cost in the root's heading frame.
+
+    ``center`` (2,) is the disc in the current plan's canonical frame; the controller sets it before
+    every plan (:meth:`KeepOut.in_heading_frame` of the true heading origin)."""
+
+    base: RewardFn
+    disc: KeepOut
+    center: Tensor = field(default_factory=lambda: torch.full((2,), 1e6))
+
+    def __call__(self, step: StepBatch) -> Tensor:
+        """-> reward Shape (S,)."""
+        cost = keepout_cost(step.q_next[:, :2], self.center.to(step.q_next.dtype), self.disc.radius, self.disc.weight)
+        return self.base(step) - cost
+
+
+@dataclass(frozen=True)
 class ZeroValue:
     """V ≡ 0: the horizon's return alone (used when no learned V_θ is loaded)."""
 

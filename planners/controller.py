@@ -28,7 +28,7 @@ from planners.adapters import (
     ExpertAdapter,
     TrotPolicy,
 )
-from planners.components import ObsLayout, PolicyFn, TrackingReward
+from planners.components import KeepOut, KeepOutReward, ObsLayout, PolicyFn, RewardFn, TrackingReward
 from planners.loading import DYNAMICS, Components
 from planners.mppi import MPPI, MPPIConfig, PlanResult
 from planners.oracle import MujocoWorld, OracleRoot
@@ -124,10 +124,12 @@ class Controller:
         env: the environment (its ``obs`` config must be :func:`obs_config_for`).
         privileged: plan from the true state instead of the estimator's.
         index: which robot of ``env`` this controller drives (one controller per robot).
+        keepout: a keep-out disc whose cost every planned step pays (:class:`KeepOutReward`, in the
+            root's heading frame, set before each plan); ignored by ``expert`` and ``policy``.
     """
 
     def __init__(self, variant: str, comps: Components, mppi: MPPIConfig, env: Go1BatchEnv,
-                 privileged: bool = False, index: int = 0) -> None:
+                 privileged: bool = False, index: int = 0, keepout: KeepOut | None = None) -> None:
         if not 0 <= index < env.num_envs:
             raise ValueError(f"index {index} is not a robot of an env with {env.num_envs}")
         self.variant, self.comps, self.env, self.index = variant, comps, env, index
@@ -139,6 +141,7 @@ class Controller:
         self.planner: MPPI | None = None
         self.terminal = mppi.resolved_terminal(oracle=variant == "oracle")
         self.reward_kind = mppi.reward
+        self.keepout = keepout
         if variant in DYNAMICS:
             if self.terminal == "oracle-rollout":
                 raise UserError("--terminal-value oracle-rollout simulates MuJoCo: only for the oracle controller")
@@ -147,8 +150,9 @@ class Controller:
             self.world = LearnedWorld(
                 comps.dynamics,  # type: ignore[arg-type]
                 actuator=comps.actuator,  # type: ignore[arg-type]
-                reward=DreamerReward(comps.dreamer) if comps.dreamer is not None and mppi.reward == "learned"
-                else TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
+                reward=self._with_keepout(
+                    DreamerReward(comps.dreamer) if comps.dreamer is not None and mppi.reward == "learned"
+                    else TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt)),
                 value=value,
                 policy=self.policy,
                 input_kind=input_kind_of(variant),
@@ -163,7 +167,7 @@ class Controller:
                                 "none or oracle-rollout")
             self.world = MujocoWorld(
                 env.models[index], env.substeps, policy=self.policy, layout=self.layout,
-                reward=TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt),
+                reward=self._with_keepout(TrackingReward(scales=expert_reward_scales(comps), ctrl_dt=env.ctrl_dt)),
                 max_tilt=env.cfg.max_tilt, min_height=env.cfg.min_height,
                 value_policy=ExpertAdapter(comps.expert) if comps.expert is not None else self.policy,
                 value_steps=mppi.value_steps if self.terminal == "oracle-rollout" else 0,
@@ -196,6 +200,18 @@ class Controller:
         if self.planner is not None:
             self.planner.reset()
 
+    def set_keepout(self, disc: KeepOut) -> None:
+        """Move the keep-out disc (a controller built with ``keepout`` only; e.g. after a reset)."""
+        if self.keepout is None:
+            raise ValueError("set_keepout needs a controller built with a keep-out disc")
+        self.keepout = disc
+        if self.world is not None and isinstance(self.world.reward, KeepOutReward):
+            self.world.reward.disc = disc
+
+    def _with_keepout(self, reward: RewardFn) -> RewardFn:
+        """``reward``, with the keep-out disc's cost when one is set."""
+        return reward if self.keepout is None else KeepOutReward(reward, self.keepout)
+
     def close(self) -> None:
         if isinstance(self.world, MujocoWorld):
             self.world.close()
@@ -220,6 +236,8 @@ class Controller:
             q, qd = (q_true, qd_true) if self.estimator is None else self.estimator(obs)
             root = Root.from_numpy(q, qd, env.command[i], env.action[i], self.err_hist, self.vel_hist,
                                    float(env.phase[i]))
+        if self.keepout is not None and isinstance(self.world.reward, KeepOutReward):
+            self.world.reward.center = self.keepout.in_heading_frame(origin)
         t1, c1 = time.perf_counter(), time.process_time()
         plan = self.planner.plan(root, trace=trace)
         t2, c2 = time.perf_counter(), time.process_time()

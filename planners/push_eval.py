@@ -54,13 +54,14 @@ from pipeline.errors import UserError
 from pipeline.runfolder import sub
 from pipeline.sim.config import COMMAND_SLICE, CommandConfig, EnvConfig
 from pipeline.sim.env import Go1BatchEnv
+from planners.components import KeepOut
 from planners.controller import Controller, obs_config_for
 from planners.loading import DYNAMICS, Components, LocalSource, load_components
 from planners.mppi import MPPIConfig, PresetName
 from planners.options import PlannerOptions
 from planners.stats import clopper_pearson, compare
 
-Task = Literal["push", "command"]
+Task = Literal["push", "command", "keepout"]
 ControllerName = PlanVariant
 PLANNERS = (*DYNAMICS, "oracle")
 
@@ -77,7 +78,9 @@ class PushEvalConfig:
     controllers: tuple[ControllerName, ...] = ("expert", "policy", "oracle", "bnn", "lnn_fd")
     """Controllers to evaluate: ``expert``, ``policy`` (π_θ alone), ``oracle`` or a dynamics variant."""
     task: Task = "push"
-    """``push``: sideways base-velocity kicks; ``command``: sudden command changes."""
+    """``push``: sideways base-velocity kicks; ``command``: sudden command changes; ``keepout``: walk
+    ``--keepout-s`` from the reset under the evaluated controller past a keep-out disc on the path
+    (``--kicks`` is ignored)."""
     kicks: tuple[float, ...] = (0.5, 0.7, 0.8, 1.0)
     """Disturbance magnitudes (m/s): the kick's speed, or the command jump's size."""
     trials: int = 21
@@ -112,6 +115,16 @@ class PushEvalConfig:
     """Keep the rows and trials already in the output (a rerun resumes: finished trials are skipped)."""
     threads: int = 1
     """torch threads."""
+    keepout_distance: float = 1.5
+    """``keepout``: the disc's centre, metres ahead of the reset pose along its heading."""
+    keepout_lateral: float = 0.0
+    """``keepout``: the disc's centre, metres to the left of the walking line."""
+    keepout_radius: float = 0.3
+    """``keepout``: disc radius (m)."""
+    keepout_weight: float = 1.0
+    """``keepout``: the planners' cost per step inside the disc (at its edge; twice that at the centre)."""
+    keepout_s: float = 6.0
+    """``keepout``: trial length (s)."""
 
 
 @dataclass
@@ -129,6 +142,7 @@ class Trial:
     fall_step: int | None = None
     state_sha: str = ""
     fell_before: bool = False
+    inside_steps: int = 0
 
 
 def disturbance(task: Task, magnitude: float, yaw: float, rng: np.random.Generator) -> np.ndarray:
@@ -219,6 +233,40 @@ def run_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, magnitude
     return Trial(True, err_sq, control_s, index, side, phase, before, None, sha)
 
 
+def keepout_disc(env: Go1BatchEnv, cfg: PushEvalConfig) -> KeepOut:
+    """The disc of a keep-out trial: ``keepout_distance`` ahead of robot 0's current pose (and
+    ``keepout_lateral`` to its left), world frame."""
+    quat = env.qpos[0, 3:7]
+    yaw = float(np.arctan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)))
+    fwd, left = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+    c = env.qpos[0, :2] + cfg.keepout_distance * fwd + cfg.keepout_lateral * left
+    return KeepOut((float(c[0]), float(c[1])), cfg.keepout_radius, cfg.keepout_weight)
+
+
+def run_keepout_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, index: int = 0) -> Trial:
+    """Reset and walk ``keepout_s`` under ``ctrl`` past the disc of :func:`keepout_disc` (set on the
+    controller); ``inside_steps`` counts the alive steps whose base (x, y) ends inside the disc."""
+    env.reset()
+    ctrl.reset()
+    disc = keepout_disc(env, cfg)
+    if ctrl.keepout is not None:
+        ctrl.set_keepout(disc)
+    cmd = np.asarray(cfg.command, dtype=np.float64)
+    err_sq: list[float] = []
+    control_s: list[float] = []
+    inside = 0
+    sha = state_sha(env)
+    for k in range(round(cfg.keepout_s / env.ctrl_dt)):
+        info, out = _step(env, ctrl, [], cmd)
+        control_s.append(info.control_s)
+        if out.terminated[0]:
+            return Trial(False, err_sq, control_s, index, 0.0, 0.0, 0, k, sha, inside_steps=inside)
+        inside += int(disc.inside(env.qpos[0, :2]))
+        v = out.privileged[0]
+        err_sq.append(float(np.sum((cmd[:2] - v[:2]) ** 2)))
+    return Trial(True, err_sq, control_s, index, 0.0, 0.0, 0, None, sha, inside_steps=inside)
+
+
 def trial_record(label: str, task: Task, magnitude: float, t: Trial, cfg: PushEvalConfig,
                  group: int) -> dict[str, Any]:
     """One line of ``push_trials.jsonl``."""
@@ -230,7 +278,7 @@ def trial_record(label: str, task: Task, magnitude: float, t: Trial, cfg: PushEv
         "survived": bool(t.survived), "fall_step": t.fall_step,
         "rmse_after": float(np.sqrt(np.mean(t.err_sq))) if t.err_sq else None,
         "err_sq_sum": float(np.sum(t.err_sq)), "err_steps": len(t.err_sq),
-        "median_hz": float(np.median(hz)), "steps_after": len(t.control_s),
+        "median_hz": float(np.median(hz)), "steps_after": len(t.control_s), "inside_steps": t.inside_steps,
     }
 
 
@@ -271,6 +319,9 @@ def summarise_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         row = summarise(name, recs[0]["task"], kick, trials, [r["group"] for r in recs])
         fall = [r["fall_step"] for r in recs if r["fall_step"] is not None]
         row["fall_step_median"] = float(np.median(fall)) if fall else None
+        if row["task"] == "keepout":  # fraction of all steps (alive or not) spent inside the disc
+            row["inside_fraction"] = float(sum(r.get("inside_steps", 0) for r in recs)
+                                           / max(1, sum(r["steps_after"] for r in recs)))
         for ref in ("expert", "policy"):
             base = cells.get((ref, kick))
             if base is None or ref == name:
@@ -324,7 +375,8 @@ def _load(cfg: PushEvalConfig, name: str) -> Components:
 
 def trial_env(cfg: PushEvalConfig, i: int, driver_comps: Components) -> Go1BatchEnv:
     """The env of trial ``i`` (seed ``cfg.seed + i``; the pre-kick driver's observation)."""
-    return Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed + i, episode_s=cfg.before_s + cfg.after_s + 1.0,
+    episode_s = max(cfg.before_s + cfg.after_s, cfg.keepout_s) + 1.0
+    return Go1BatchEnv(EnvConfig(num_envs=1, seed=cfg.seed + i, episode_s=episode_s,
                                  obs=obs_config_for(driver_comps),
                                  commands=CommandConfig(resample_s=1e12, zero_prob=0.0)))
 
@@ -349,12 +401,14 @@ def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path:
                 continue
             seed = cfg.seed + i
             env = trial_env(cfg, i, driver_comps)
-            ctrl = Controller(name, comps, mppi_config(cfg, name, seed), env, privileged=cfg.privileged)
+            disc = KeepOut((1e6, 1e6), cfg.keepout_radius, cfg.keepout_weight) if cfg.task == "keepout" else None
+            ctrl = Controller(name, comps, mppi_config(cfg, name, seed), env, privileged=cfg.privileged, keepout=disc)
             driver = ctrl if cfg.pre_kick == name else Controller(
                 cfg.pre_kick, driver_comps, mppi_config(cfg, cfg.pre_kick, seed), env, privileged=cfg.privileged)
             rng = trial_rng(cfg, i, magnitude)
             try:
-                t = run_trial(env, ctrl, cfg, magnitude, rng, driver, index=i)
+                t = (run_keepout_trial(env, ctrl, cfg, index=i) if cfg.task == "keepout"
+                     else run_trial(env, ctrl, cfg, magnitude, rng, driver, index=i))
             finally:
                 ctrl.close()
                 if driver is not ctrl:
@@ -384,7 +438,11 @@ def run(cfg: PushEvalConfig) -> list[dict[str, Any]]:
         if name in PLANNERS:
             mppi_config(cfg, name, 0)
     torch.set_num_threads(max(1, cfg.threads))
-    stem = "push" if cfg.task == "push" else "command"
+    if cfg.task == "keepout":
+        if cfg.keepout_radius <= 0 or cfg.keepout_weight <= 0 or cfg.keepout_s <= 0:
+            raise UserError("--keepout-radius, --keepout-weight and --keepout-s must be > 0")
+        cfg = replace(cfg, kicks=(0.0,))
+    stem = cfg.task
     path = None if cfg.out is None else cfg.out / f"{stem}.json"
     trials_path = None if cfg.out is None else cfg.out / f"{stem}_trials.jsonl"
     records: list[dict[str, Any]] = []
