@@ -143,6 +143,8 @@ class Trial:
     state_sha: str = ""
     fell_before: bool = False
     inside_steps: int = 0
+    end_forward_m: float | None = None
+    end_left_m: float | None = None
 
 
 def disturbance(task: Task, magnitude: float, yaw: float, rng: np.random.Generator) -> np.ndarray:
@@ -249,6 +251,14 @@ def run_keepout_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, i
     env.reset()
     ctrl.reset()
     disc = keepout_disc(env, cfg)
+    start = keepout_disc(env, replace(cfg, keepout_distance=0.0, keepout_lateral=0.0)).center
+    ahead = (np.array(keepout_disc(env, replace(cfg, keepout_distance=1.0, keepout_lateral=0.0)).center)
+             - np.array(start))
+
+    def where() -> dict[str, float]:
+        d = env.qpos[0, :2] - np.array(start)
+        return {"end_forward_m": float(d @ ahead), "end_left_m": float(ahead[0] * d[1] - ahead[1] * d[0])}
+
     if ctrl.keepout is not None:
         ctrl.set_keepout(disc)
     cmd = np.asarray(cfg.command, dtype=np.float64)
@@ -260,11 +270,11 @@ def run_keepout_trial(env: Go1BatchEnv, ctrl: Controller, cfg: PushEvalConfig, i
         info, out = _step(env, ctrl, [], cmd)
         control_s.append(info.control_s)
         if out.terminated[0]:
-            return Trial(False, err_sq, control_s, index, 0.0, 0.0, 0, k, sha, inside_steps=inside)
+            return Trial(False, err_sq, control_s, index, 0.0, 0.0, 0, k, sha, inside_steps=inside, **where())
         inside += int(disc.inside(env.qpos[0, :2]))
         v = out.privileged[0]
         err_sq.append(float(np.sum((cmd[:2] - v[:2]) ** 2)))
-    return Trial(True, err_sq, control_s, index, 0.0, 0.0, 0, None, sha, inside_steps=inside)
+    return Trial(True, err_sq, control_s, index, 0.0, 0.0, 0, None, sha, inside_steps=inside, **where())
 
 
 def trial_record(label: str, task: Task, magnitude: float, t: Trial, cfg: PushEvalConfig,
@@ -279,6 +289,7 @@ def trial_record(label: str, task: Task, magnitude: float, t: Trial, cfg: PushEv
         "rmse_after": float(np.sqrt(np.mean(t.err_sq))) if t.err_sq else None,
         "err_sq_sum": float(np.sum(t.err_sq)), "err_steps": len(t.err_sq),
         "median_hz": float(np.median(hz)), "steps_after": len(t.control_s), "inside_steps": t.inside_steps,
+        "end_forward_m": t.end_forward_m, "end_left_m": t.end_left_m,
     }
 
 

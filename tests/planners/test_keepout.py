@@ -70,6 +70,8 @@ def test_keepout_task_counts_steps_inside(tmp_path: Path) -> None:
     assert rows[0]["inside_fraction"] == 0.0
     recs = [json.loads(x) for x in (tmp_path / "on" / "keepout_trials.jsonl").read_text().splitlines()]
     assert all(r["inside_steps"] > 0 and r["steps_after"] == 100 for r in recs)
+    # 2 s at 0.5 m/s straight ahead: about 1 m forward, little sideways
+    assert all(0.6 < r["end_forward_m"] < 1.4 and abs(r["end_left_m"]) < 0.3 for r in recs)
     rows = run(PushEvalConfig(controllers=("expert", "oracle"), out=tmp_path / "on",  # type: ignore[arg-type]
                               planner=PlannerOptions(horizon=2, samples=4, policy_trajectories=2, elites=2),
                               **{**common, "trials": 1, "keepout_s": 0.2}))
