@@ -7,7 +7,10 @@ plus a random fraction of a gait period (so the disturbance lands at a random ga
   in the robot's heading frame; ``Go1BatchEnv.kick``) and the command stays;
 * ``--task command``: the command jumps by ``kick`` m/s in a random horizontal direction;
 
-and runs ``--after-s`` more. A trial *survives* when the env did not terminate (trunk contact, tilt
+and runs ``--after-s`` more (``--task keepout`` instead walks ``--keepout-s`` from the reset under the
+evaluated controller past a keep-out disc ``--keepout-distance`` ahead on the walking line; the planners
+pay its cost, :class:`planners.components.KeepOutReward`, and each row adds ``inside_fraction``, the
+share of steps whose base ends inside the disc). A trial *survives* when the env did not terminate (trunk contact, tilt
 or height) before its end. ``rmse_after`` is the body-frame linear velocity error
 ``sqrt(mean |v_xy − cmd_xy|²)`` over the alive steps after the disturbance (all trials pooled),
 ``median_hz`` the median controller frequency (state estimate + plan, per step, wall clock).
