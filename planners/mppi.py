@@ -199,6 +199,14 @@ def elite_scores(returns: Tensor, temperature: float) -> Tensor:
     return w / w.sum()
 
 
+def weighted_moments(score: Tensor, elites: Tensor) -> tuple[Tensor, Tensor]:
+    """The score-weighted mean and standard deviation of the elite sequences, per step and joint:
+    score (K,) summing to 1, elites (K, H, A) -> mean (H, A), std (H, A)."""
+    mean = torch.einsum("k,kha->ha", score, elites)
+    std = torch.einsum("k,kha->ha", score, (elites - mean) ** 2).sqrt()
+    return mean, std
+
+
 def knot_matrix(horizon: int, knots: int) -> Tensor:
     """Linear interpolation from ``knots`` values to ``horizon`` steps: Shape (horizon, knots)."""
     t = torch.linspace(0.0, knots - 1.0, horizon)
@@ -461,8 +469,7 @@ class MPPI:
             if key > best_key:
                 best_key, best_r, best_a = key, cand_r[idx[0]], elite_a[0]
             score = elite_scores(elite_s, cfg.temperature)
-            final_mean = torch.einsum("k,kha->ha", score, elite_a)
-            new_std = torch.einsum("k,kha->ha", score, (elite_a - final_mean) ** 2).sqrt()
+            final_mean, new_std = weighted_moments(score, elite_a)
             s = cfg.smoothing
             mean = self._clip(s * final_mean + (1 - s) * mean)
             std = (s * new_std + (1 - s) * std).clamp(cfg.min_std, cfg.max_std)

@@ -56,8 +56,11 @@ MODULES: dict[str, Target] = {
     ),
     "mppi": Target(
         "planners/mppi.py",
-        ("tests/planners/test_mppi.py", "tests/planners/test_mppi_weighting.py"),
-        ("elite_scores", "discounted_returns", "MPPI.plan"),
+        ("tests/planners/test_mppi.py", "tests/planners/test_mppi_weighting.py", "tests/planners/test_objective.py"),
+        # the weighting: ranking, softmax scores, returns, the weighted moments. `MPPI.plan` itself is
+        # decorated (@torch.inference_mode) and mutmut 3 mutates no decorated function, so its weighting
+        # lives in `weighted_moments`.
+        ("objective_scores", "elite_scores", "discounted_returns", "weighted_moments"),
     ),
     "transition": Target(
         "schemas/transition.py",
@@ -123,15 +126,41 @@ def _copy_tree(dest: Path) -> None:
         shutil.copy2(src, dest / rel)
 
 
+FRESH_CACHES = "mutate_fresh_caches"
+_FRESH_CACHES_PLUGIN = '''"""pytest plugin of tools/mutate.py: clear the functools caches of loco's modules per session.
+
+mutmut forks each mutant's test run from a process that already ran the tests once (its stats pass), so
+an ``lru_cache`` filled there (``schemas.transition._base_schema``, which calls ``Field.arrow_type``)
+would hand the mutant's run results computed by the unmutated code, and its mutants would "survive"
+without ever running.
+"""
+
+import sys
+
+ROOMS = {rooms!r}
+
+
+def pytest_sessionstart(session):
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] not in ROOMS or module is None:
+            continue
+        for value in list(vars(module).values()):
+            for obj in (value, *vars(value).values()) if isinstance(value, type) else (value,):
+                clear = getattr(obj, "cache_clear", None)
+                if callable(clear):
+                    clear()
+'''
+
+
 def _setup_cfg(t: Target) -> str:
     """mutmut's config for one module (only the targeted tests that exist in the tree)."""
     lines = "\n    ".join
     return (
         "[mutmut]\n"
         f"source_paths = {t.source}\n"
-        f"also_copy =\n    {lines(r + '/' for r in ROOMS)}\n"
+        f"also_copy =\n    {lines([r + '/' for r in ROOMS] + [FRESH_CACHES + '.py'])}\n"
         f"pytest_add_cli_args_test_selection =\n    {lines(t.tests + (('-k', t.select) if t.select else ()))}\n"
-        "pytest_add_cli_args =\n    -q\n    -p\n    no:cacheprovider\n"
+        f"pytest_add_cli_args =\n    -q\n    -p\n    no:cacheprovider\n    -p\n    {FRESH_CACHES}\n"
         "use_git_change_detection = false\n"
     )
 
@@ -148,6 +177,7 @@ def run_module(name: str, t: Target, root: Path, cap_s: float) -> dict:
         raise SystemExit(f"mutate: none of {t.tests} exists in {TREE}")
     t = Target(t.source, tests, t.functions, t.select)
     (work / "setup.cfg").write_text(_setup_cfg(t))
+    (work / f"{FRESH_CACHES}.py").write_text(_FRESH_CACHES_PLUGIN.replace("{rooms!r}", repr(set(ROOMS))))
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=str(work), CI="")
     mutmut = [sys.executable, "-m", "mutmut"]
     patterns = [_mutant_glob(t.source, f) for f in t.functions]

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
-from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, elite_scores
+from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, elite_scores, weighted_moments
 
 
 def _hand_scores(returns: list[float], tau: float) -> list[float]:
@@ -38,6 +39,29 @@ def test_discounted_returns_keep_the_rewards_precision() -> None:
     got = discounted_returns(rewards, value, gamma)
     assert got.dtype == torch.float64
     torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64), rtol=1e-14, atol=1e-14)
+
+
+def test_weighted_moments_equal_the_hand_formula() -> None:
+    """The plan's new mean and std: ``Σ w_k x_k`` and ``sqrt(Σ w_k (x_k − mean)²)`` per step and joint,
+    against loops by hand and two entries worked out on paper (K=3, H=2, A=2, unequal weights)."""
+    w = torch.tensor([0.5, 0.25, 0.25], dtype=torch.float64)
+    x = torch.tensor([[[1.0, 0.0], [2.0, -1.0]],
+                      [[3.0, 2.0], [0.0, 1.0]],
+                      [[-1.0, 4.0], [4.0, 3.0]]], dtype=torch.float64)  # (K, H, A)
+    mean, std = weighted_moments(w, x)
+    assert mean.shape == std.shape == (2, 2)
+    for h in range(2):
+        for a in range(2):
+            m = sum(float(w[k]) * float(x[k, h, a]) for k in range(3))
+            v = sum(float(w[k]) * (float(x[k, h, a]) - m) ** 2 for k in range(3))
+            assert float(mean[h, a]) == pytest.approx(m, abs=1e-15)
+            assert float(std[h, a]) == pytest.approx(math.sqrt(v), abs=1e-15)
+    # on paper: step 0, joint 0: mean 0.5*1 + 0.25*3 - 0.25*1 = 1, var 0.25*4 + 0.25*4 = 2
+    assert float(mean[0, 0]) == 1.0 and float(std[0, 0]) == pytest.approx(math.sqrt(2.0), abs=1e-15)
+    # joint 1: mean 0.5 + 1 = 1.5, var 0.5*2.25 + 0.25*0.25 + 0.25*6.25 = 2.75
+    assert float(mean[0, 1]) == 1.5 and float(std[0, 1]) == pytest.approx(math.sqrt(2.75), abs=1e-15)
+    one = weighted_moments(torch.tensor([1.0]), x[:1].float())  # one elite: itself, no spread
+    assert torch.equal(one[0], x[0].float()) and torch.equal(one[1], torch.zeros(2, 2))
 
 
 class _QuadraticWorld:
