@@ -315,7 +315,8 @@ def test_decode_layout_takes_only_what_decode_takes_unchanged() -> None:
     two = sink.getvalue().to_pybytes()
     eos = b"\xff\xff\xff\xff\x00\x00\x00\x00"
     future = encode(batch).replace(b"loco.version", b"loco.versioX")  # no version key: decode names it
-    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos):
+    no_eos_then_junk = good[:-8] + b"\x00" * 8  # the batch, then 8 bytes that are not the marker
+    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos, no_eos_then_junk):
         assert decode_layout(bad) is None
         with pytest.raises(SchemaError):
             decode(bad)

@@ -9,7 +9,15 @@ import math
 import pytest
 import torch
 
-from planners.mppi import MPPI, MPPIConfig, Rollout, discounted_returns, elite_scores, weighted_moments
+from planners.mppi import (
+    MPPI,
+    MPPIConfig,
+    Rollout,
+    discounted_returns,
+    elite_scores,
+    objective_scores,
+    weighted_moments,
+)
 
 
 def _hand_scores(returns: list[float], tau: float) -> list[float]:
@@ -62,6 +70,25 @@ def test_weighted_moments_equal_the_hand_formula() -> None:
     assert float(mean[0, 1]) == 1.5 and float(std[0, 1]) == pytest.approx(math.sqrt(2.75), abs=1e-15)
     one = weighted_moments(torch.tensor([1.0]), x[:1].float())  # one elite: itself, no spread
     assert torch.equal(one[0], x[0].float()) and torch.equal(one[1], torch.zeros(2, 2))
+
+
+def test_objective_scores_equal_the_documented_formula() -> None:
+    """A fall at step t scores ``floor - (window - t) + ½·(R - R_min,fall)/(R_max,fall - R_min,fall)``
+    with ``floor = min R - 1``; non-falling candidates keep R. Values worked out on paper, one set
+    whose fallen returns span more than 1 and one whose span is 0.1 (the tie term still reaches ½),
+    so same-step falls rank by their return and the scores the softmax sees are exact."""
+    f64 = torch.float64
+    # fallen: R 3 (t=2), 4 (t=2), 1 (t=5); floor 1 - 1 = 0; ties ½·(R-1)/3 = 1/3, ½, 0
+    got = objective_scores(torch.tensor([5.0, 3.0, 4.0, 1.0, 2.0], dtype=f64), torch.tensor([10, 2, 2, 5, 10]), 10)
+    want = [5.0, 0 - 8 + 1 / 3, 0 - 8 + 0.5, 0 - 5 + 0.0, 2.0]
+    torch.testing.assert_close(got, torch.tensor(want, dtype=f64), rtol=0, atol=1e-12)
+    assert float(got[2]) > float(got[1])  # the same step: the better return ranks higher
+    # fallen: R 0.3, 0.2 (both t=4); floor 0.2 - 1 = -0.8; ties ½ and 0
+    got = objective_scores(torch.tensor([0.5, 0.3, 0.2], dtype=f64), torch.tensor([10, 4, 4]), 10)
+    torch.testing.assert_close(got, torch.tensor([0.5, -0.8 - 6 + 0.5, -0.8 - 6], dtype=f64), rtol=0, atol=1e-12)
+    no_fall = torch.tensor([1.0, 2.0], dtype=f64)
+    assert objective_scores(no_fall, torch.tensor([3, 3]), 3) is no_fall  # fall_step == window: none fell
+    assert objective_scores(no_fall, None, 3) is no_fall
 
 
 class _QuadraticWorld:

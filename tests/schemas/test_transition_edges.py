@@ -1,8 +1,11 @@
 """Edges of ``schemas/transition.py`` that ``make mutate`` found untested (docs/mutation.md): value
 checks on sliced and chunked columns, integer ranges at their limits, 20-character header ints, a
-scalar ``env_id``, and ``concat`` of one batch."""
+scalar ``env_id``, ``concat`` of one batch, the exact one-line refusals of build/encode/concat, and
+float64 overflow as a SchemaError rather than a numpy warning."""
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import pyarrow as pa
@@ -10,12 +13,15 @@ import pytest
 
 from schemas import SchemaError
 from schemas.transition import (
+    CURRENT_VERSION,
     FIELDS_BY_NAME,
+    KEY_VERSION,
     _meta_int,
     _prepare_column,
     build_batch,
     check_column_values,
     concat,
+    encode,
     to_numpy,
 )
 
@@ -79,3 +85,36 @@ def test_concat_of_one_batch_is_that_batch(header, columns) -> None:
     assert one.num_rows == batch.num_rows
     got, want = to_numpy(one), to_numpy(batch)
     assert got.keys() == want.keys() and all(np.array_equal(got[k], want[k]) for k in want)
+
+
+def test_refusals_are_the_one_line_message_naming_the_problem(header, columns) -> None:
+    """build_batch, encode and concat refuse with exactly their message (the whole line, so a
+    garbled or empty message fails): wrong header type, scalar env_id, no batches, an old version."""
+    with pytest.raises(SchemaError, match=r"^transition batch: header must be a BatchHeader, got dict$"):
+        build_batch({"run_id": "r"}, columns)  # type: ignore[arg-type]
+    cols = dict(columns)
+    cols["env_id"] = np.int32(0)
+    with pytest.raises(SchemaError, match=r"^transition batch: column 'env_id' must have shape \(n,\)$"):
+        build_batch(header, cols)
+    with pytest.raises(SchemaError, match=r"^transition batch: concat needs at least one batch$"):
+        concat([])
+    batch = build_batch(header, columns)
+    old = batch.replace_schema_metadata({**batch.schema.metadata, KEY_VERSION: b"1"})
+    v = CURRENT_VERSION
+    with pytest.raises(SchemaError, match=rf"^transition batch: concat needs version {v} batches, got 1$"):
+        concat([old])
+    with pytest.raises(SchemaError, match=rf"^transition batch: can only encode version {v}, batch has 1$"):
+        encode(old)
+    with pytest.raises(SchemaError, match=r"^transition batch: encode needs a pyarrow\.RecordBatch, got bytes$"):
+        encode(b"not a batch")  # type: ignore[arg-type]
+
+
+def test_float64_overflow_is_a_schema_error_not_a_numpy_warning(header, columns) -> None:
+    """1e300 does not fit float32: the cast's overflow is silenced and the check names the column,
+    with warnings as errors (a RuntimeWarning "overflow encountered in cast" would fail here)."""
+    cols = dict(columns)
+    cols["tau"] = np.full(columns["tau"].shape, 1e300)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(SchemaError, match="'tau' has non-finite value inf"):
+            build_batch(header, cols)
