@@ -13,6 +13,8 @@ goes to stdout and to ``<MUTATE_DIR>/scores.jsonl``:
 Usage: ``python tools/mutate.py [MODULE ...]`` (names from :data:`MODULES`; all when none given).
 ``MUTATE_SURVIVORS_OF=<an earlier scores.jsonl>`` re-runs only the mutants that survived there (after new
 tests: that run's score is over those survivors). ``MUTATE_TREE`` mutates another tree (default: this one).
+``MUTATE_RESUME=1`` continues a module whose earlier run hit its cap, in the same scratch copy (same
+tree, same tests): mutmut checks only the mutants not checked yet, and the score line covers them all.
 Not part of ``make test``: a full run takes tens of minutes on two cores.
 """
 
@@ -171,7 +173,8 @@ _RESULT = re.compile(r"^\s*(\S+__mutmut_\d+): (.+)$")
 def run_module(name: str, t: Target, root: Path, cap_s: float) -> dict:
     """Mutate one module in ``root/name`` for at most ``cap_s`` seconds; return its score line."""
     work = root / name
-    _copy_tree(work)
+    if not (os.environ.get("MUTATE_RESUME") and (work / "mutants").is_dir()):
+        _copy_tree(work)  # with MUTATE_RESUME=1 an earlier capped run's scratch copy goes on where it stopped
     tests = tuple(p for p in t.tests if (work / p).is_file())
     if not tests:
         raise SystemExit(f"mutate: none of {t.tests} exists in {TREE}")
