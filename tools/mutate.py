@@ -82,7 +82,8 @@ MODULES: dict[str, Target] = {
     ),
     "lagrangian": Target(
         "learners/models/lagrangian.py",
-        ("tests/learners/test_lagrangian.py", "tests/learners/test_physical_lnn.py"),
+        ("tests/learners/test_lagrangian.py", "tests/learners/test_physical_lnn.py",
+         "tests/learners/test_action_input.py", "tests/learners/test_actuator_law.py"),
         tuple(
             LNN + f
             for f in (
@@ -91,8 +92,9 @@ MODULES: dict[str, Target] = {
                 "forward_dynamics", "step",
             )
         ),
-        # the tests that run the inference path (the whole two files take ~100 s a mutant here)
-        "inference or grad_mode or substeps",
+        # the tests that run the inference path, and step's PD-actuator sub-steps (the whole files take
+        # ~100 s a mutant here)
+        "inference or grad_mode or substeps or pd_law",
     ),
 }
 """Smallest first: the order `make mutate` runs them in."""

@@ -272,6 +272,28 @@ def test_grad_mode_and_inference_mode_agree():
     torch.testing.assert_close(a[1], b[1].detach(), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_inference_path_step_is_semi_implicit_euler_by_hand(substeps):
+    """``step`` is ``substeps`` semi-implicit Euler steps of ``h = dt / substeps`` with u held,
+    ``qd' = qd + h qdd(q, qd, u)`` then ``q' = q + h qd'``: composed here by hand from
+    ``forward_dynamics`` on the autograd path, and compared with ``step`` on the inference path (a
+    batch of ``INFERENCE_PATH_MIN_BATCH`` under no_grad) and on the autograd path."""
+    model = _model(force_scale=0.3, substeps=substeps)
+    q, qd, u = _states(model, batch=lagrangian.INFERENCE_PATH_MIN_BATCH)
+    h = model.dt / substeps
+    qq, vv = q, qd
+    for _ in range(substeps):
+        vv = vv + h * model.forward_dynamics(qq, vv, u).detach()
+        qq = qq + h * vv
+    with torch.no_grad():
+        assert model._inference_path(q)
+        got = model.step(q, qd, u)
+    for path in (got, tuple(x.detach() for x in model.step(q, qd, u))):
+        torch.testing.assert_close(path[0], qq, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(path[1], vv, rtol=1e-10, atol=1e-12)
+    assert float((qq - q).abs().max()) > 1e-4 and float((vv - qd).abs().max()) > 1e-4  # it moved
+
+
 @pytest.mark.parametrize("route", ["cholesky", "eig"])
 def test_forward_dynamics_gradcheck(route):
     torch.manual_seed(0)
