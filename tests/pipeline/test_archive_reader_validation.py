@@ -321,3 +321,39 @@ def test_decode_layout_takes_only_what_decode_takes_unchanged() -> None:
         with pytest.raises(SchemaError):
             decode(bad)
     assert decode_layout(memoryview(b"x" + good)[1:])[1].equals(batch)  # misaligned views are fine
+
+
+def test_iter_batch_records_validate_by_default_and_say_where_each_batch_was_stored(tmp_path: Path) -> None:
+    """Strict ``iter_batches`` decodes every stored batch with all of decode's checks (a NaN stored past
+    the recorder is an ArchiveError, not a batch; ``validate=False`` trusts it), and each record names
+    its segment and the log and publish times it was written with."""
+    payloads = _payloads({"c0": [3, 4], "c1": [2]})
+    run_dir = _write(tmp_path / "good", payloads)
+    run = open_run(run_dir)
+    records = list(run.iter_batch_records())
+    assert [(r.header.collector_id, r.header.seq) for r in records] == [(c, s) for c, s, _ in payloads]
+    assert [r.log_time_ns for r in records] == [1_700_000_000_000_000_000 + i for i in range(len(payloads))]
+    assert [r.segment for r in records] == [run.segments[0]] * len(payloads)
+    assert all(r.publish_time_ns > 1_700_000_000_000_000_000 for r in records)  # time.time_ns() at write
+    bad = list(payloads)
+    bad[1] = (bad[1][0], bad[1][1], _tampered(bad[1][2], "qvel", _set(1, np.nan)))
+    bad_run = open_run(_write(tmp_path / "bad", bad))
+    with pytest.raises(ArchiveError, match="non-finite"):
+        list(bad_run.iter_batches())
+    assert len(list(bad_run.iter_batch_records(validate=False))) == len(bad)
+
+
+def test_episodes_of_some_collectors_sum_their_rewards_in_float64(tmp_path: Path) -> None:
+    """``episodes(collectors)`` and ``episode_keys(collectors)`` see only those collectors; ``reward_sum``
+    is each episode's reward summed in float64, checked against a sum by hand."""
+    run = open_run(_write(tmp_path / "run", _payloads({"c0": [3, 4, 2], "c1": [2, 5]})))
+    cols = run.read_columns(["collector_id", "episode_id", "reward"], ["c1"])
+    want: dict[tuple[str, int], float] = {}
+    for c, e, r in zip(cols["collector_id"], cols["episode_id"], cols["reward"], strict=True):
+        want[(str(c), int(e))] = want.get((str(c), int(e)), 0.0) + float(r)
+    table = run.episodes(["c1"])
+    assert table.column("reward_sum").type == pa.float64()
+    keys = list(zip(table["collector_id"].to_pylist(), table["episode_id"].to_pylist(), strict=True))
+    assert keys == sorted(want) and run.episode_keys(["c1"]) == sorted(want)
+    assert dict(zip(keys, table["reward_sum"].to_pylist(), strict=True)) == pytest.approx(want, rel=1e-12)
+    assert {c for c, _ in run.episode_keys()} == {"c0", "c1"}
