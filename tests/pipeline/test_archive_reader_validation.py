@@ -357,3 +357,20 @@ def test_episodes_of_some_collectors_sum_their_rewards_in_float64(tmp_path: Path
     assert keys == sorted(want) and run.episode_keys(["c1"]) == sorted(want)
     assert dict(zip(keys, table["reward_sum"].to_pylist(), strict=True)) == pytest.approx(want, rel=1e-12)
     assert {c for c, _ in run.episode_keys()} == {"c0", "c1"}
+
+
+def test_columns_of_no_rows_keep_each_column_dtype_and_width(tmp_path: Path) -> None:
+    """``read_columns`` of collectors with no batches gives, for every column, an array of 0 rows with
+    the dtype the column has when rows exist, and its width where the layout fixes it (the widths of
+    ``obs`` and ``reward_terms`` come from a batch header: 0 without one)."""
+    run = open_run(_write(tmp_path / "run", _payloads({"c0": [3]})))
+    full, empty = run.read_columns(ALL), run.read_columns(ALL, ["nobody"])
+    for name in ALL:
+        width = getattr(FIELDS_BY_NAME.get(name), "width", None)
+        want = full[name].shape[1:] if isinstance(width, int) or full[name].ndim == 1 else (0,)
+        assert empty[name].shape == (0, *want), name
+        if name == "collector_id":  # numpy strings: the kind (unicode), not the length of the ids
+            assert empty[name].dtype.kind == "U" and empty[name].dtype.itemsize == np.dtype("<U1").itemsize
+        else:
+            assert empty[name].dtype == full[name].dtype, name
+    assert empty["obs"].shape == (0, 0) and empty["qpos"].shape == (0, 19)
