@@ -150,3 +150,52 @@ def test_pd_law_is_evaluated_at_every_substep_state(variant: str, calls: int) ->
     torch.testing.assert_close(seen[0], q[:, 6:])
     for a, b in itertools.pairwise(seen):  # each sub-step sees the joints the previous one moved
         assert (a - b).abs().max() > 1e-4
+
+
+def _pd_steps_by_hand(model, q: Tensor, qd: Tensor, action: Tensor, held: bool) -> tuple[Tensor, Tensor]:
+    """``cfg.substeps`` semi-implicit Euler sub-steps with the PD torque re-evaluated at each sub-step
+    state; ``held``: M, c + g and F_theta (seeing the start torque) from the start state, else all of
+    them at each sub-step state. Shapes (batch, 18)."""
+    n = model.cfg.substeps
+    h = model.dt / n
+    tau0 = model.known_torque(q, qd, action)
+    m0, b0, f0 = model.mass_matrix(q), model.bias_force(q, qd), model.external_force(q, qd, tau0)
+    for _ in range(n):
+        tau = model.known_torque(q, qd, action)
+        if held:
+            mass, rhs = m0, model.actuation(tau) + f0 - b0
+        else:
+            mass = model.mass_matrix(q)
+            rhs = model.actuation(tau) + model.external_force(q, qd, tau) - model.bias_force(q, qd)
+        qd = qd + h * torch.linalg.solve(mass, rhs.unsqueeze(-1)).squeeze(-1)
+        q = q + h * qd
+    return q, qd
+
+
+@pytest.mark.parametrize("terms", ["all", "actuator"])
+def test_pd_law_substeps_hold_or_refresh_the_other_terms_as_substep_terms_says(terms: str) -> None:
+    """PD actuator, 4 sub-steps: ``substep_terms="actuator"`` holds M, c + g and F_theta at the start
+    state (only the PD torque is re-evaluated), ``"all"`` re-evaluates everything at every sub-step
+    state; each ``step`` equals its composition by hand, and the two schemes give different states."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = build("lnn_fd_act", default_config("lnn_fd_act", 16)).double()
+    model.cfg = dataclasses.replace(model.cfg, substep_terms=terms)  # build() applies the variant's "actuator"
+    assert model.cfg.substeps == 4 and model.law is not None
+    with torch.no_grad():
+        for p in model.force.layers[-1].parameters():
+            p.normal_(0.0, 0.3)
+    g = torch.Generator().manual_seed(1)
+    q = torch.zeros(5, 18, dtype=torch.float64)
+    q[:, 2], q[:, 6:] = 0.27, torch.as_tensor(go1.NOMINAL_JOINTS, dtype=torch.float64)
+    q = q + 0.05 * torch.randn(5, 18, generator=g, dtype=torch.float64)
+    qd = torch.randn(5, 18, generator=g, dtype=torch.float64)
+    action = torch.randn(5, 12, generator=g, dtype=torch.float64)
+    got = [x.detach() for x in model.step(q, qd, action)]
+    with torch.no_grad():
+        want = _pd_steps_by_hand(model, q, qd, action, held=terms == "actuator")
+        other = _pd_steps_by_hand(model, q, qd, action, held=terms != "actuator")
+    for a, b in zip(got, want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+    assert float((want[1] - other[1]).abs().max()) > 1e-6  # the schemes differ at this state
