@@ -13,6 +13,8 @@ goes to stdout and to ``<MUTATE_DIR>/scores.jsonl``:
 Usage: ``python tools/mutate.py [MODULE ...]`` (names from :data:`MODULES`; all when none given).
 ``MUTATE_SURVIVORS_OF=<an earlier scores.jsonl>`` re-runs only the mutants that survived there (after new
 tests: that run's score is over those survivors). ``MUTATE_TREE`` mutates another tree (default: this one).
+``MUTATE_RESUME=1`` continues a module whose earlier run hit its cap, in the same scratch copy (same
+tree, same tests): mutmut checks only the mutants not checked yet, and the score line covers them all.
 Not part of ``make test``: a full run takes tens of minutes on two cores.
 """
 
@@ -56,8 +58,11 @@ MODULES: dict[str, Target] = {
     ),
     "mppi": Target(
         "planners/mppi.py",
-        ("tests/planners/test_mppi.py", "tests/planners/test_mppi_weighting.py"),
-        ("elite_scores", "discounted_returns", "MPPI.plan"),
+        ("tests/planners/test_mppi.py", "tests/planners/test_mppi_weighting.py", "tests/planners/test_objective.py"),
+        # the weighting: ranking, softmax scores, returns, the weighted moments. `MPPI.plan` itself is
+        # decorated (@torch.inference_mode) and mutmut 3 mutates no decorated function, so its weighting
+        # lives in `weighted_moments`.
+        ("objective_scores", "elite_scores", "discounted_returns", "weighted_moments"),
     ),
     "transition": Target(
         "schemas/transition.py",
@@ -77,7 +82,8 @@ MODULES: dict[str, Target] = {
     ),
     "lagrangian": Target(
         "learners/models/lagrangian.py",
-        ("tests/learners/test_lagrangian.py", "tests/learners/test_physical_lnn.py"),
+        ("tests/learners/test_lagrangian.py", "tests/learners/test_physical_lnn.py",
+         "tests/learners/test_action_input.py", "tests/learners/test_actuator_law.py"),
         tuple(
             LNN + f
             for f in (
@@ -86,8 +92,9 @@ MODULES: dict[str, Target] = {
                 "forward_dynamics", "step",
             )
         ),
-        # the tests that run the inference path (the whole two files take ~100 s a mutant here)
-        "inference or grad_mode or substeps",
+        # the tests that run the inference path, and step's PD-actuator sub-steps (the whole files take
+        # ~100 s a mutant here)
+        "inference or grad_mode or substeps or pd_law",
     ),
 }
 """Smallest first: the order `make mutate` runs them in."""
@@ -123,15 +130,41 @@ def _copy_tree(dest: Path) -> None:
         shutil.copy2(src, dest / rel)
 
 
+FRESH_CACHES = "mutate_fresh_caches"
+_FRESH_CACHES_PLUGIN = '''"""pytest plugin of tools/mutate.py: clear the functools caches of loco's modules per session.
+
+mutmut forks each mutant's test run from a process that already ran the tests once (its stats pass), so
+an ``lru_cache`` filled there (``schemas.transition._base_schema``, which calls ``Field.arrow_type``)
+would hand the mutant's run results computed by the unmutated code, and its mutants would "survive"
+without ever running.
+"""
+
+import sys
+
+ROOMS = {rooms!r}
+
+
+def pytest_sessionstart(session):
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] not in ROOMS or module is None:
+            continue
+        for value in list(vars(module).values()):
+            for obj in (value, *vars(value).values()) if isinstance(value, type) else (value,):
+                clear = getattr(obj, "cache_clear", None)
+                if callable(clear):
+                    clear()
+'''
+
+
 def _setup_cfg(t: Target) -> str:
     """mutmut's config for one module (only the targeted tests that exist in the tree)."""
     lines = "\n    ".join
     return (
         "[mutmut]\n"
         f"source_paths = {t.source}\n"
-        f"also_copy =\n    {lines(r + '/' for r in ROOMS)}\n"
+        f"also_copy =\n    {lines([r + '/' for r in ROOMS] + [FRESH_CACHES + '.py'])}\n"
         f"pytest_add_cli_args_test_selection =\n    {lines(t.tests + (('-k', t.select) if t.select else ()))}\n"
-        "pytest_add_cli_args =\n    -q\n    -p\n    no:cacheprovider\n"
+        f"pytest_add_cli_args =\n    -q\n    -p\n    no:cacheprovider\n    -p\n    {FRESH_CACHES}\n"
         "use_git_change_detection = false\n"
     )
 
@@ -142,12 +175,14 @@ _RESULT = re.compile(r"^\s*(\S+__mutmut_\d+): (.+)$")
 def run_module(name: str, t: Target, root: Path, cap_s: float) -> dict:
     """Mutate one module in ``root/name`` for at most ``cap_s`` seconds; return its score line."""
     work = root / name
-    _copy_tree(work)
+    if not (os.environ.get("MUTATE_RESUME") and (work / "mutants").is_dir()):
+        _copy_tree(work)  # with MUTATE_RESUME=1 an earlier capped run's scratch copy goes on where it stopped
     tests = tuple(p for p in t.tests if (work / p).is_file())
     if not tests:
         raise SystemExit(f"mutate: none of {t.tests} exists in {TREE}")
     t = Target(t.source, tests, t.functions, t.select)
     (work / "setup.cfg").write_text(_setup_cfg(t))
+    (work / f"{FRESH_CACHES}.py").write_text(_FRESH_CACHES_PLUGIN.replace("{rooms!r}", repr(set(ROOMS))))
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=str(work), CI="")
     mutmut = [sys.executable, "-m", "mutmut"]
     patterns = [_mutant_glob(t.source, f) for f in t.functions]
