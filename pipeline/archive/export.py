@@ -99,6 +99,15 @@ def _total_batches(run: Run) -> int | None:
     return total
 
 
+def _parquet_safe(column: pa.Array) -> pa.Array:
+    """``column``, with a zero-width ``fixed_size_list<T, 0>`` (a run without reward terms, schema v1) as
+    ``list<T>`` of empty lists: pyarrow writes the fixed-size form to Parquet but cannot read it back
+    ("Expected all lists to be of size=0"); the variable-size form round-trips, one empty list a row."""
+    if pa.types.is_fixed_size_list(column.type) and column.type.list_size == 0:
+        return column.cast(pa.list_(column.type.value_field))
+    return column
+
+
 def _rows(header: BatchHeader, batch: pa.RecordBatch, log_time: int, bucket_size: int) -> pa.RecordBatch:
     n = batch.num_rows
     episode = batch.column("episode_id")
@@ -109,7 +118,7 @@ def _rows(header: BatchHeader, batch: pa.RecordBatch, log_time: int, bucket_size
         "collector_id": pa.array([header.collector_id] * n, pa.string()),
         "episode_bucket": pc.divide(episode, pa.scalar(bucket_size, pa.int64())),
     }
-    arrays = [batch.column(name) for name in FIELD_NAMES] + list(extra.values())
+    arrays = [_parquet_safe(batch.column(name)) for name in FIELD_NAMES] + list(extra.values())
     names = list(FIELD_NAMES) + list(extra)
     batch = pa.RecordBatch.from_arrays(arrays, names=names)
     fields = [f.with_metadata(_FIELD_META[f.name]) if f.name in _FIELD_META else f for f in batch.schema]

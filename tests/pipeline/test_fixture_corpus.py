@@ -86,7 +86,7 @@ def test_export_view_and_learn_read_every_fixture(name: str, tmp_path: Path, cap
     rows = sum(c["transitions"] for c in expected["collectors"].values())
 
     assert export_main([str(run), "--out", str(tmp_path / "parquet"), "--no-progress"]) == 0
-    exported = pq.read_table(tmp_path / "parquet", columns=_readable_columns(tmp_path / "parquet"))
+    exported = pq.read_table(tmp_path / "parquet")  # every column, a v1 run's zero-width one included
     assert exported.num_rows == rows and set(exported.column("collector_id").to_pylist()) == set(expected["collectors"])
 
     assert view_main([str(run), "--save", str(tmp_path / "view.rrd"), "--max-episodes", "1"]) == 0
@@ -100,21 +100,10 @@ def test_export_view_and_learn_read_every_fixture(name: str, tmp_path: Path, cap
     assert any((tmp_path / "ck" / "bnn").iterdir())
 
 
-def _readable_columns(parquet_dir: Path) -> list[str]:
-    """The exported columns pyarrow can read back: all but zero-width fixed-size lists (a v1 run's
-    ``reward_terms``), see :func:`test_exported_v1_parquet_reads_back_whole`."""
-    import pyarrow as pa
-
-    schema = pq.read_schema(next(parquet_dir.rglob("*.parquet")))
-    names = [f.name for f in schema if not (pa.types.is_fixed_size_list(f.type) and f.type.list_size == 0)]
-    return names + ["collector_id"] * ("collector_id" not in names)  # the hive partition key
-
-
-@pytest.mark.xfail(strict=True, reason="known, not fixed here (pipeline/archive/export.py is not this change's): "
-                   "a v1 run's zero-width reward_terms column is written as a fixed_size_list<float, 0> that "
-                   "pyarrow's Parquet reader refuses ('Expected all lists to be of size=0')")
 def test_exported_v1_parquet_reads_back_whole(tmp_path: Path) -> None:
+    """A v1 run has no reward terms: its zero-width ``reward_terms`` column reads back (as empty lists)."""
     from pipeline.archive.export import main as export_main
 
     assert export_main([str(FIXTURES / "v1-batches"), "--out", str(tmp_path / "parquet"), "--no-progress"]) == 0
-    assert pq.read_table(tmp_path / "parquet").num_rows == 400
+    table = pq.read_table(tmp_path / "parquet")
+    assert table.num_rows == 400 and table.column("reward_terms").to_pylist() == [[]] * 400
