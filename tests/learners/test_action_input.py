@@ -172,17 +172,20 @@ def _pd_steps_by_hand(model, q: Tensor, qd: Tensor, action: Tensor, held: bool) 
     return q, qd
 
 
+@pytest.mark.parametrize("substeps", [4, 2])
 @pytest.mark.parametrize("terms", ["all", "actuator"])
-def test_pd_law_substeps_hold_or_refresh_the_other_terms_as_substep_terms_says(terms: str) -> None:
-    """PD actuator, 4 sub-steps: ``substep_terms="actuator"`` holds M, c + g and F_theta at the start
-    state (only the PD torque is re-evaluated), ``"all"`` re-evaluates everything at every sub-step
-    state; each ``step`` equals its composition by hand, and the two schemes give different states."""
+def test_pd_law_substeps_hold_or_refresh_the_other_terms_as_substep_terms_says(terms: str, substeps: int) -> None:
+    """PD actuator, 4 sub-steps (the variant's) and 2 (the fewest that can hold anything):
+    ``substep_terms="actuator"`` holds M, c + g and F_theta at the start state (only the PD torque is
+    re-evaluated), ``"all"`` re-evaluates everything at every sub-step state; each ``step`` equals its
+    composition by hand, and the two schemes give different states."""
     import dataclasses
 
     torch.manual_seed(0)
     model = build("lnn_fd_act", default_config("lnn_fd_act", 16)).double()
-    model.cfg = dataclasses.replace(model.cfg, substep_terms=terms)  # build() applies the variant's "actuator"
     assert model.cfg.substeps == 4 and model.law is not None
+    # build() applies the variant's "actuator"; the sub-step count is read by step() alone
+    model.cfg = dataclasses.replace(model.cfg, substep_terms=terms, substeps=substeps)
     with torch.no_grad():
         for p in model.force.layers[-1].parameters():
             p.normal_(0.0, 0.3)
