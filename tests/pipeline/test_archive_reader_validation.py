@@ -316,7 +316,18 @@ def test_decode_layout_takes_only_what_decode_takes_unchanged() -> None:
     eos = b"\xff\xff\xff\xff\x00\x00\x00\x00"
     future = encode(batch).replace(b"loco.version", b"loco.versioX")  # no version key: decode names it
     no_eos_then_junk = good[:-8] + b"\x00" * 8  # the batch, then 8 bytes that are not the marker
-    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos, no_eos_then_junk):
+    # A body only full Arrow validation refuses: the reward column claims one null, its bitmap none.
+    at = batch.schema.get_field_index("reward")
+    reward = batch.column(at)
+    all_valid = pa.py_buffer(b"\xff" * (len(reward) // 8 + 1))
+    forged = pa.Array.from_buffers(reward.type, len(reward), [all_valid, reward.buffers()[1]], null_count=1)
+    forged.validate()  # the cheap validation passes it
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, batch.schema) as writer:
+        writer.write_batch(batch.set_column(at, batch.schema.field(at), forged))
+    null_count_lies = sink.getvalue().to_pybytes()
+    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos, no_eos_then_junk,
+                null_count_lies):
         assert decode_layout(bad) is None
         with pytest.raises(SchemaError):
             decode(bad)
