@@ -94,6 +94,36 @@ def test_assign_split_matches_episode_split(tmp_path) -> None:
         assert got == set(split.of(name))
 
 
+def _split_by_hand(collector_id: str, episode_id: int, val_frac: float, test_frac: float, seed: int) -> int:
+    """The rule :func:`split_of` documents, written out: u = blake2b-64 of "seed/collector/episode"
+    read little-endian over 2**64; test below test_frac, val below test_frac + val_frac, else train."""
+    import hashlib
+
+    digest = hashlib.blake2b(f"{seed}/{collector_id}/{episode_id}".encode(), digest_size=8).digest()
+    u = int.from_bytes(digest, "little") / 2.0**64
+    return TEST if u < test_frac else VAL if u < test_frac + val_frac else TRAIN
+
+
+def test_split_defaults_are_val_0_1_test_0_1_seed_0_and_follow_the_documented_hash() -> None:
+    """Called with their defaults, ``split_of`` (seed 0), ``episode_split`` and ``assign_split``
+    (val_frac 0.1, test_frac 0.1, seed 0) give the labels of the documented hash rule worked out
+    here, per episode and per row (int8), and ``assign_split`` refuses ids not of one shape (N,)."""
+    keys = [(f"c{c}", e) for c in range(3) for e in range(300)]
+    want = {key: _split_by_hand(*key, 0.1, 0.1, 0) for key in keys}
+    assert {want[k] for k in keys} == {TRAIN, VAL, TEST}  # every label occurs
+    assert [split_of(c, e, 0.3, 0.2) for c, e in keys] == [_split_by_hand(c, e, 0.3, 0.2, 0) for c, e in keys]
+    split = episode_split(keys)
+    for label, name in ((TRAIN, "train"), (VAL, "val"), (TEST, "test")):
+        assert set(split.of(name)) == {k for k in keys if want[k] == label}, name
+    rows = [keys[i] for i in np.random.default_rng(0).integers(0, len(keys), 2000)]  # repeats, any order
+    labels = assign_split(np.array([c for c, _ in rows]), np.array([e for _, e in rows]))
+    assert labels.dtype == np.int8 and labels.tolist() == [want[k] for k in rows]
+    message = r"^collector_ids and episode_ids must both have shape \(N,\)$"
+    for collectors, episodes in ((["c0"] * 3, [0, 1, 2, 3]), ([["c0", "c0"]], [[0, 1]])):
+        with pytest.raises(ArchiveError, match=message):
+            assign_split(np.array(collectors), np.array(episodes))
+
+
 def test_to_torch_shares_memory(tmp_path) -> None:
     write_synthetic_run(tmp_path, "r", batches=2)
     cols = open_run(tmp_path).read_columns(["obs", "terminated", "collector_id"])
