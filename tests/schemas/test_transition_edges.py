@@ -118,3 +118,29 @@ def test_float64_overflow_is_a_schema_error_not_a_numpy_warning(header, columns)
         warnings.simplefilter("error")
         with pytest.raises(SchemaError, match="'tau' has non-finite value inf"):
             build_batch(header, cols)
+
+
+def test_a_schema_name_that_is_not_utf8_is_named_in_the_schema_error(header, columns) -> None:
+    """A payload whose ``loco.schema`` value has a byte that is no UTF-8 (0xff in place of its first
+    byte) is refused with the schema-name message, the bad byte shown as U+FFFD, not with a decoding
+    error from deeper down."""
+    from schemas import decode
+
+    good = encode(build_batch(header, columns))
+    assert good.count(b"loco.TransitionBatch") == 1
+    bad = good.replace(b"loco.TransitionBatch", b"\xffoco.TransitionBatch")
+    message = r"^transition batch: schema name is '\ufffdoco\.TransitionBatch', expected 'loco\.TransitionBatch'$"
+    with pytest.raises(SchemaError, match=message):
+        decode(bad)
+
+
+def test_a_chunked_vector_column_of_no_chunks_passes_the_value_checks(header) -> None:
+    """No chunks, no rows: nothing to refuse, for every vector field (the flat values of an empty
+    chunked column keep the column's value type rather than inferring one from no chunks)."""
+    from schemas.transition import FIELDS, arrow_schema
+
+    schema = arrow_schema(header)
+    vectors = [f for f in FIELDS if f.is_vector]
+    assert len(vectors) > 5
+    for field in vectors:
+        check_column_values(field, pa.chunked_array([], type=schema.field(field.name).type))

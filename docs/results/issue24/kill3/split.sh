@@ -4,7 +4,7 @@ cd /work/wt24
 F=pipeline/archive/reader.py
 T="tests/pipeline/test_archive_reader.py::test_split_defaults_are_val_0_1_test_0_1_seed_0_and_follow_the_documented_hash"
 run() { name=$1; func=$2; old=$3; new=$4
-  .venv/bin/python /work/runs/issue24kill/apply.py $F "$func" "$old" "$new" || { echo "$name APPLY-FAILED"; return; }
+  .venv/bin/python docs/results/issue24/kill3/apply.py $F "$func" "$old" "$new" || { echo "$name APPLY-FAILED"; return; }
   out=$(PYTHONPATH=$PWD OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python -m pytest "$T" -q -p no:cacheprovider --no-header 2>&1)
   echo "$name: $(echo "$out" | tail -1) | $(echo "$out" | grep -E '^E ' | head -2 | tr '\n' ' ' | cut -c1-220)"
   git checkout -q $F
