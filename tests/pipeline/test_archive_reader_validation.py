@@ -216,6 +216,8 @@ def test_widths_that_differ_raise_like_a_concatenation(tmp_path: Path) -> None:
     run = open_run(_write(tmp_path / "one", payloads, 256 * 1024))
     with pytest.raises(ArchiveError, match=r"column 'obs' has different widths across batches: \[42, 48\]"):
         run.read_columns(["reward", "obs"])
+    with pytest.raises(ArchiveError, match=r"column 'obs' has different widths across batches: \[42, 48\]"):
+        run.read_columns(["collector_id", "obs"])  # a column the payloads do not store comes first
     assert len(run.read_columns(["reward", "action"])["reward"]) == 48  # obs not asked for: fine
     assert run.read_columns(["obs"], collectors=["c1"])["obs"].shape == (24, 48)
     # between segments (c1 only in the second one): raised once everything is read
@@ -385,3 +387,75 @@ def test_columns_of_no_rows_keep_each_column_dtype_and_width(tmp_path: Path) -> 
         else:
             assert empty[name].dtype == full[name].dtype, name
     assert empty["obs"].shape == (0, 0) and empty["qpos"].shape == (0, 19)
+
+
+def _reordered(payload: bytes) -> bytes:
+    """``payload`` with its columns in reverse order: still a good batch, not the canonical layout."""
+    _, batch = decode(payload)
+    names = list(reversed(FIELD_NAMES))
+    return encode(pa.RecordBatch.from_arrays(
+        [batch.column(n) for n in names],
+        schema=pa.schema([batch.schema.field(n) for n in names], metadata=batch.schema.metadata)))
+
+
+def test_unvalidated_records_of_a_non_canonical_payload_fall_back_to_decode(tmp_path: Path) -> None:
+    """``iter_batch_records(validate=False)`` trusts canonical payloads and hands any other (columns
+    reordered here) to ``decode``: every batch comes back, equal to what ``decode`` makes of it."""
+    payloads = _payloads({"c0": [3, 4, 5]})
+    payloads[1] = (payloads[1][0], payloads[1][1], _reordered(payloads[1][2]))
+    assert decode_layout(payloads[1][2]) is None
+    for strict in (True, False):
+        records = list(open_run(_write(tmp_path / str(strict), payloads), strict=strict).iter_batch_records(
+            validate=False))
+        assert len(records) == 3
+        for record, (_, _, payload) in zip(records, payloads, strict=True):
+            assert record.batch.equals(decode(payload)[1])
+
+
+def test_recovered_or_takes_a_recovered_copy_only_when_it_is_finished(tmp_path: Path) -> None:
+    """No copy: the segment. A copy still being written (no footer): the segment. A finished copy:
+    the copy."""
+    from pipeline.archive.reader import recovered_copy, recovered_or
+
+    (segment,) = _write(tmp_path / "run", _payloads({"c0": [3]})).glob("*.mcap")
+    (unfinished,) = _write(tmp_path / "open", _payloads({"c0": [3]}), close=False).glob("*.mcap")
+    assert recovered_or(segment) == segment
+    copy = recovered_copy(segment)
+    copy.write_bytes(unfinished.read_bytes())
+    assert recovered_or(segment) == segment
+    copy.write_bytes(segment.read_bytes())
+    assert recovered_or(segment) == copy
+
+
+def test_quarantine_records_keep_their_log_time_and_a_bad_envelope_names_its_segment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each quarantined payload comes back with the log time it was written at; an envelope that does
+    not parse is skipped when lenient and, when strict, an ArchiveError naming the segment and why."""
+    import re
+
+    import pipeline.archive.layout as layout
+
+    writer = SegmentWriter(tmp_path, "r", WriterConfig(attach_mjcf=False))
+    writer.write_quarantine("loco/r/tx/c0", b"junk", "not arrow", 1_700_000_000_000_000_123)
+    writer.write_quarantine("loco/r/tx/c1", b"more", "too short", 1_700_000_000_000_000_456)
+    monkeypatch.setattr(layout, "encode_quarantine", lambda *_: b"\x01")  # an envelope of one byte
+    writer.write_quarantine("loco/r/tx/c0", b"lost", "x", 1_700_000_000_000_000_789)
+    writer.close()
+    (segment,) = tmp_path.glob("*.mcap")
+    lenient = open_run(tmp_path, strict=False)
+    got = [(q.source_key, q.reason, q.payload, q.log_time_ns) for q in lenient.iter_quarantine()]
+    assert got == [("loco/r/tx/c0", "not arrow", b"junk", 1_700_000_000_000_000_123),
+                   ("loco/r/tx/c1", "too short", b"more", 1_700_000_000_000_000_456)]
+    message = rf"^{re.escape(segment.name)}: bad quarantine envelope: quarantine envelope: too short$"
+    with pytest.raises(ArchiveError, match=message):
+        list(open_run(tmp_path).iter_quarantine())
+
+
+def test_check_keeps_each_segment_report(tmp_path: Path) -> None:
+    """``Run.check`` returns one report per segment and keeps each as ``run.reports[segment]``."""
+    run = open_run(_write(tmp_path, _payloads({"c0": [8] * 6}), 1024, rotate_bytes=8000))
+    assert len(run.segments) >= 2
+    reports = run.check()
+    assert all(r.complete for r in reports)
+    assert run.reports == dict(zip(run.segments, reports, strict=True))
