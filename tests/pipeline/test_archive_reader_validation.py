@@ -459,3 +459,35 @@ def test_check_keeps_each_segment_report(tmp_path: Path) -> None:
     reports = run.check()
     assert all(r.complete for r in reports)
     assert run.reports == dict(zip(run.segments, reports, strict=True))
+
+
+def _mixed_widths_then_cut_off(run_dir: Path) -> Path:
+    """Three segments, ``obs`` 42 wide (c0) and 48 wide (c1) in the first already; the last cut in half."""
+    payloads = _payloads({"c0": [8] * 4, "c1": [8] * 4}, obs_dim={"c1": 48})
+    run = open_run(_write(run_dir, payloads, 1024, rotate_bytes=25000))
+    assert len(run.segments) == 3
+    first = {r.header.obs_dim for r in open_run(run_dir).iter_batch_records() if r.segment == run.segments[0]}
+    assert first == {42, 48}
+    last = run.segments[-1]
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    return run_dir
+
+
+def test_widths_that_differ_inside_a_segment_raise_before_later_segments_are_read(tmp_path: Path) -> None:
+    """Errors come in file order: two widths inside the first segment are the error, not the cut-off
+    tail of the last segment that a reader going on would meet next."""
+    run_dir = _mixed_widths_then_cut_off(tmp_path)
+    with pytest.raises(ArchiveError, match=r"^column 'obs' has different widths across batches: \[42, 48\]"):
+        open_run(run_dir).read_columns(["obs"])
+
+
+def test_iter_raw_strict_argument_overrides_the_run(tmp_path: Path) -> None:
+    """``iter_raw(strict=True)`` on a lenient run raises at the cut-off segment; ``strict=False`` on a
+    strict run yields what is readable (every message of the two whole segments and more)."""
+    run_dir = _mixed_widths_then_cut_off(tmp_path)
+    with pytest.raises(ArchiveError, match="is cut off"):
+        list(open_run(run_dir, strict=False).iter_raw(("tx",), strict=True))
+    with pytest.raises(ArchiveError, match="is cut off"):
+        list(open_run(run_dir).iter_raw(("tx",)))
+    whole = sum(1 for s, _, _ in open_run(run_dir, strict=False).iter_raw(("tx",)) if s.name != "r-0002.mcap")
+    assert len(list(open_run(run_dir).iter_raw(("tx",), strict=False))) > whole > 0

@@ -21,3 +21,7 @@ run check_8 check "self.reports[segment] = report" "self.reports[segment] = None
 run end_segment_4 end_segment "            continue" "            break" widths_that_differ
 run end_segment_6 end_segment "len(widths) > 1" "len(widths) > 2" widths_that_differ
 git status --short $F
+# second round (end_segment_6 again, against the file-order test; iter_raw_10)
+run end_segment_6b end_segment "len(widths) > 1" "len(widths) > 2" inside_a_segment
+run iter_raw_10 iter_raw "self.strict if strict is None else strict" "self.strict if (strict is None) or True else strict" strict_argument
+git status --short $F
