@@ -1,12 +1,22 @@
-"""apply.py FILE FUNC OLD NEW: replace OLD by NEW once inside the def FUNC block of FILE (exit 1 if not exactly once)."""
-import re, sys
+"""apply.py FILE FUNC OLD NEW: replace OLD by NEW once inside the ``def FUNC`` block of FILE.
+
+Exits non-zero (and changes nothing) unless OLD occurs exactly once in that block.
+"""
+
+import re
+import sys
+
 path, func, old, new = sys.argv[1:5]
-s = open(path).read()
-m = re.search(rf"^(\s*)def {re.escape(func)}\(", s, re.M)
-start = m.start()
-nxt = re.search(rf"^{m.group(1)}(def |class |@)", s[m.end():], re.M)
-end = m.end() + nxt.start() if nxt else len(s)
-block = s[start:end]
+with open(path) as source:
+    text = source.read()
+match = re.search(rf"^(\s*)def {re.escape(func)}\(", text, re.M)
+if match is None:
+    sys.exit(f"no def {func} in {path}")
+start = match.start()
+following = re.search(rf"^{match.group(1)}(def |class |@)", text[match.end():], re.M)
+end = match.end() + following.start() if following else len(text)
+block = text[start:end]
 if block.count(old) != 1:
     sys.exit(f"{old!r} occurs {block.count(old)} times in {func}")
-open(path, "w").write(s[:start] + block.replace(old, new) + s[end:])
+with open(path, "w") as out:
+    out.write(text[:start] + block.replace(old, new) + text[end:])
