@@ -216,6 +216,8 @@ def test_widths_that_differ_raise_like_a_concatenation(tmp_path: Path) -> None:
     run = open_run(_write(tmp_path / "one", payloads, 256 * 1024))
     with pytest.raises(ArchiveError, match=r"column 'obs' has different widths across batches: \[42, 48\]"):
         run.read_columns(["reward", "obs"])
+    with pytest.raises(ArchiveError, match=r"column 'obs' has different widths across batches: \[42, 48\]"):
+        run.read_columns(["collector_id", "obs"])  # a column the payloads do not store comes first
     assert len(run.read_columns(["reward", "action"])["reward"]) == 48  # obs not asked for: fine
     assert run.read_columns(["obs"], collectors=["c1"])["obs"].shape == (24, 48)
     # between segments (c1 only in the second one): raised once everything is read
@@ -316,7 +318,18 @@ def test_decode_layout_takes_only_what_decode_takes_unchanged() -> None:
     eos = b"\xff\xff\xff\xff\x00\x00\x00\x00"
     future = encode(batch).replace(b"loco.version", b"loco.versioX")  # no version key: decode names it
     no_eos_then_junk = good[:-8] + b"\x00" * 8  # the batch, then 8 bytes that are not the marker
-    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos, no_eos_then_junk):
+    # A body only full Arrow validation refuses: the reward column claims one null, its bitmap none.
+    at = batch.schema.get_field_index("reward")
+    reward = batch.column(at)
+    all_valid = pa.py_buffer(b"\xff" * (len(reward) // 8 + 1))
+    forged = pa.Array.from_buffers(reward.type, len(reward), [all_valid, reward.buffers()[1]], null_count=1)
+    forged.validate()  # the cheap validation passes it
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, batch.schema) as writer:
+        writer.write_batch(batch.set_column(at, batch.schema.field(at), forged))
+    null_count_lies = sink.getvalue().to_pybytes()
+    for bad in (two, good + eos, good[:-8], good[:-1], b"", future, good[:100] + eos, no_eos_then_junk,
+                null_count_lies):
         assert decode_layout(bad) is None
         with pytest.raises(SchemaError):
             decode(bad)
@@ -374,3 +387,107 @@ def test_columns_of_no_rows_keep_each_column_dtype_and_width(tmp_path: Path) -> 
         else:
             assert empty[name].dtype == full[name].dtype, name
     assert empty["obs"].shape == (0, 0) and empty["qpos"].shape == (0, 19)
+
+
+def _reordered(payload: bytes) -> bytes:
+    """``payload`` with its columns in reverse order: still a good batch, not the canonical layout."""
+    _, batch = decode(payload)
+    names = list(reversed(FIELD_NAMES))
+    return encode(pa.RecordBatch.from_arrays(
+        [batch.column(n) for n in names],
+        schema=pa.schema([batch.schema.field(n) for n in names], metadata=batch.schema.metadata)))
+
+
+def test_unvalidated_records_of_a_non_canonical_payload_fall_back_to_decode(tmp_path: Path) -> None:
+    """``iter_batch_records(validate=False)`` trusts canonical payloads and hands any other (columns
+    reordered here) to ``decode``: every batch comes back, equal to what ``decode`` makes of it."""
+    payloads = _payloads({"c0": [3, 4, 5]})
+    payloads[1] = (payloads[1][0], payloads[1][1], _reordered(payloads[1][2]))
+    assert decode_layout(payloads[1][2]) is None
+    for strict in (True, False):
+        records = list(open_run(_write(tmp_path / str(strict), payloads), strict=strict).iter_batch_records(
+            validate=False))
+        assert len(records) == 3
+        for record, (_, _, payload) in zip(records, payloads, strict=True):
+            assert record.batch.equals(decode(payload)[1])
+
+
+def test_recovered_or_takes_a_recovered_copy_only_when_it_is_finished(tmp_path: Path) -> None:
+    """No copy: the segment. A copy still being written (no footer): the segment. A finished copy:
+    the copy."""
+    from pipeline.archive.reader import recovered_copy, recovered_or
+
+    (segment,) = _write(tmp_path / "run", _payloads({"c0": [3]})).glob("*.mcap")
+    (unfinished,) = _write(tmp_path / "open", _payloads({"c0": [3]}), close=False).glob("*.mcap")
+    assert recovered_or(segment) == segment
+    copy = recovered_copy(segment)
+    copy.write_bytes(unfinished.read_bytes())
+    assert recovered_or(segment) == segment
+    copy.write_bytes(segment.read_bytes())
+    assert recovered_or(segment) == copy
+
+
+def test_quarantine_records_keep_their_log_time_and_a_bad_envelope_names_its_segment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each quarantined payload comes back with the log time it was written at; an envelope that does
+    not parse is skipped when lenient and, when strict, an ArchiveError naming the segment and why."""
+    import re
+
+    import pipeline.archive.layout as layout
+
+    writer = SegmentWriter(tmp_path, "r", WriterConfig(attach_mjcf=False))
+    writer.write_quarantine("loco/r/tx/c0", b"junk", "not arrow", 1_700_000_000_000_000_123)
+    writer.write_quarantine("loco/r/tx/c1", b"more", "too short", 1_700_000_000_000_000_456)
+    monkeypatch.setattr(layout, "encode_quarantine", lambda *_: b"\x01")  # an envelope of one byte
+    writer.write_quarantine("loco/r/tx/c0", b"lost", "x", 1_700_000_000_000_000_789)
+    writer.close()
+    (segment,) = tmp_path.glob("*.mcap")
+    lenient = open_run(tmp_path, strict=False)
+    got = [(q.source_key, q.reason, q.payload, q.log_time_ns) for q in lenient.iter_quarantine()]
+    assert got == [("loco/r/tx/c0", "not arrow", b"junk", 1_700_000_000_000_000_123),
+                   ("loco/r/tx/c1", "too short", b"more", 1_700_000_000_000_000_456)]
+    message = rf"^{re.escape(segment.name)}: bad quarantine envelope: quarantine envelope: too short$"
+    with pytest.raises(ArchiveError, match=message):
+        list(open_run(tmp_path).iter_quarantine())
+
+
+def test_check_keeps_each_segment_report(tmp_path: Path) -> None:
+    """``Run.check`` returns one report per segment and keeps each as ``run.reports[segment]``."""
+    run = open_run(_write(tmp_path, _payloads({"c0": [8] * 6}), 1024, rotate_bytes=8000))
+    assert len(run.segments) >= 2
+    reports = run.check()
+    assert all(r.complete for r in reports)
+    assert run.reports == dict(zip(run.segments, reports, strict=True))
+
+
+def _mixed_widths_then_cut_off(run_dir: Path) -> Path:
+    """Three segments, ``obs`` 42 wide (c0) and 48 wide (c1) in the first already; the last cut in half."""
+    payloads = _payloads({"c0": [8] * 4, "c1": [8] * 4}, obs_dim={"c1": 48})
+    run = open_run(_write(run_dir, payloads, 1024, rotate_bytes=25000))
+    assert len(run.segments) == 3
+    first = {r.header.obs_dim for r in open_run(run_dir).iter_batch_records() if r.segment == run.segments[0]}
+    assert first == {42, 48}
+    last = run.segments[-1]
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    return run_dir
+
+
+def test_widths_that_differ_inside_a_segment_raise_before_later_segments_are_read(tmp_path: Path) -> None:
+    """Errors come in file order: two widths inside the first segment are the error, not the cut-off
+    tail of the last segment that a reader going on would meet next."""
+    run_dir = _mixed_widths_then_cut_off(tmp_path)
+    with pytest.raises(ArchiveError, match=r"^column 'obs' has different widths across batches: \[42, 48\]"):
+        open_run(run_dir).read_columns(["obs"])
+
+
+def test_iter_raw_strict_argument_overrides_the_run(tmp_path: Path) -> None:
+    """``iter_raw(strict=True)`` on a lenient run raises at the cut-off segment; ``strict=False`` on a
+    strict run yields what is readable (every message of the two whole segments and more)."""
+    run_dir = _mixed_widths_then_cut_off(tmp_path)
+    with pytest.raises(ArchiveError, match="is cut off"):
+        list(open_run(run_dir, strict=False).iter_raw(("tx",), strict=True))
+    with pytest.raises(ArchiveError, match="is cut off"):
+        list(open_run(run_dir).iter_raw(("tx",)))
+    whole = sum(1 for s, _, _ in open_run(run_dir, strict=False).iter_raw(("tx",)) if s.name != "r-0002.mcap")
+    assert len(list(open_run(run_dir).iter_raw(("tx",), strict=False))) > whole > 0
