@@ -150,8 +150,12 @@ def spawn(name: str, args: list[str], log_dir: Path) -> Child:
     return Child(name, proc, out_path, err_path, (out, err))
 
 
-def stop_child(child: Child, timeout_s: float, first: int = signal.SIGINT) -> int:
-    """Signal ``child`` (``first``, then SIGTERM, then SIGKILL, ``timeout_s`` apart); its exit code."""
+def stop_child(child: Child, timeout_s: float, first: int = signal.SIGINT, *, signalled: bool = False) -> int:
+    """Signal ``child`` (``first``, then SIGTERM, then SIGKILL, ``timeout_s`` apart); its exit code.
+
+    ``signalled``: ``first`` was already sent (by the caller, to every child at once), so wait for it
+    before escalating. A second signal at once would be read as a hard stop: a collector then cuts its
+    linger for the recorder's last confirmation short and spools what it holds (exit 3)."""
     for sig in (first, signal.SIGTERM, signal.SIGKILL):
         if child.proc.poll() is not None:
             break
@@ -159,7 +163,8 @@ def stop_child(child: Child, timeout_s: float, first: int = signal.SIGINT) -> in
             if sig == signal.SIGKILL:  # leave a stack dump in its log first (see faulthandler in the CLIs)
                 child.proc.send_signal(signal.SIGUSR1)
                 time.sleep(0.5)
-            child.proc.send_signal(sig)
+            if not (signalled and sig == first):
+                child.proc.send_signal(sig)
         except ProcessLookupError:
             break
         try:
@@ -371,7 +376,7 @@ def launch(cfg: LaunchConfig, interrupted: list[bool]) -> tuple[int, dict[str, A
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGINT)
         for child in collectors:
-            stop_child(child, cfg.stop_timeout_s)
+            stop_child(child, cfg.stop_timeout_s, signalled=True)
         if recorder.proc.poll() is None:
             with contextlib.suppress(subprocess.TimeoutExpired):  # it ends itself once every stop is in
                 recorder.proc.wait(min(cfg.stop_timeout_s, 5.0) if interrupted[0] else cfg.stop_timeout_s)

@@ -140,3 +140,36 @@ def test_launch_names_a_dead_recorder_and_exits_non_zero(tmp_path: Path) -> None
     assert summary["exit"] == "recorder_died" and summary["children"]["recorder"] == -signal.SIGKILL
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("loco launch: recorder exited with signal SIGKILL: "), err
+
+
+_COUNTS_SIGINTS = """
+import signal, sys, time
+seen = []
+signal.signal(signal.SIGINT, lambda *_: seen.append(time.monotonic()))
+print("ready", flush=True)
+while not seen:
+    time.sleep(0.01)
+print("asked", flush=True)
+time.sleep(1.0)  # lingers like a collector waiting for the recorder's last confirmation
+print(len(seen), flush=True)
+"""
+
+
+def test_stop_child_does_not_signal_twice_a_child_already_asked_to_stop(tmp_path: Path) -> None:
+    """The launcher sends every collector one SIGINT, then waits for each: a second SIGINT at once is a
+    collector's hard stop (its linger for the recorder's last confirmation cut short, the ring spooled,
+    exit 3), the flake of ``test_launch_ctrl_c_shuts_everything_down_cleanly``. The child counts them."""
+    from apps.launch import Child, stop_child
+
+    out_path, err_path = tmp_path / "c.out", tmp_path / "c.err"
+    out, err = open(out_path, "wb"), open(err_path, "wb")  # noqa: SIM115 - closed by stop_child
+    proc = subprocess.Popen([sys.executable, "-c", _COUNTS_SIGINTS], stdout=out, stderr=err)
+    child = Child("c0", proc, out_path, err_path, (out, err))
+    deadline = time.monotonic() + 30
+    while b"ready" not in out_path.read_bytes() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    while b"asked" not in out_path.read_bytes() and time.monotonic() < deadline:  # handled (no coalescing)
+        time.sleep(0.02)
+    assert stop_child(child, 20.0, signalled=True) == 0
+    assert out_path.read_text().split() == ["ready", "asked", "1"]  # one SIGINT, and it finished its linger
