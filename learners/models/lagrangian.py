@@ -282,10 +282,10 @@ class LagrangianDynamics(DynamicsModel):
         """``L^T x`` from the packed ``L`` and ``x`` gathered on its rows: Shape (batch, n)."""
         return torch.mm(packed * x_rows, self.sel_cols)
 
-    def _net(self, q: Tensor) -> _Net:
-        """Trunk and heads at ``q`` Shape (batch, n_q): packed ``L``, ``V`` and what the
-        tangent/adjoint passes need."""
-        n, nt = self.n_q, self.n_tril
+    def _trunk_and_head(self, q: Tensor) -> tuple[list[Tensor], Tensor, Tensor, Tensor]:
+        """The trunk's forward pass at ``q`` Shape (batch, n_q): each layer's activation derivative (for the
+        tangent / adjoint passes), the head's output (batch, head width), and the first layer's and the
+        head's weights as used (the tangent and adjoint passes need both)."""
         W1, b1 = self._first_layer()
         h = self._features(q)
         ds: list[Tensor] = []
@@ -294,7 +294,13 @@ class LagrangianDynamics(DynamicsModel):
             h, d = activate_with_grad(torch.addmm(b, h, W.t()), self.activation)
             ds.append(d)
         Wh, bh = self._head()
-        out = torch.addmm(bh, h, Wh.t())  # (batch, n_tril + 1)
+        return ds, torch.addmm(bh, h, Wh.t()), W1, Wh
+
+    def _net(self, q: Tensor) -> _Net:
+        """Trunk and heads at ``q`` Shape (batch, n_q): packed ``L``, ``V`` and what the
+        tangent/adjoint passes need."""
+        n, nt = self.n_q, self.n_tril
+        ds, out, W1, Wh = self._trunk_and_head(q)  # out (batch, n_tril + 1)
         raw_diag = out[:, :n].contiguous()  # elementwise ops on the strided slice are slow
         sig = torch.sigmoid(raw_diag)  # softplus'
         diag = nn.functional.softplus(raw_diag).add_(self.diag_shift)

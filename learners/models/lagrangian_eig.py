@@ -40,7 +40,6 @@ from torch import Tensor, nn
 from learners.models.base import DynamicsBatch
 from learners.models.lagrangian import LNNConfig, _Net
 from learners.models.lnn import LNNFD
-from learners.models.mlp import activate_with_grad
 
 
 def householder_tails(Q: Tensor) -> Tensor:
@@ -121,15 +120,7 @@ class LNNEig(LNNFD):
         """Trunk and heads at q Shape (batch, n_q). ``padded`` Shape (batch, n_tril + 1) holds
         ``[lambda (n), a (n(n-1)/2), V]``; ``sig`` is ``dlambda/draw``."""
         n, nt = self.n_q, self.n_tril
-        W1, b1 = self._first_layer()
-        h = self._features(q)
-        ds: list[Tensor] = []
-        for i, lin in enumerate(self.trunk):
-            W, b = (W1, b1) if i == 0 else (lin.weight, lin.bias)
-            h, d = activate_with_grad(torch.addmm(b, h, W.t()), self.activation)
-            ds.append(d)
-        Wh, bh = self._head()
-        out = torch.addmm(bh, h, Wh.t())
+        ds, out, W1, Wh = self._trunk_and_head(q)
         raw = out[:, :n]
         lam = nn.functional.softplus(raw) + self.eps
         padded = torch.cat([lam, out[:, n:]], dim=1)
