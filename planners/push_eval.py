@@ -400,6 +400,17 @@ def trial_rng(cfg: PushEvalConfig, i: int, magnitude: float) -> np.random.Genera
     return np.random.default_rng([cfg.seed, i, round(magnitude * 1000)])
 
 
+def stand_ins(components: dict[str, str]) -> list[str]:
+    """The roles of a planner's :meth:`Controller.describe` filled by a stand-in for a missing checkpoint:
+    a warm-start policy other than the dreamer's π_θ, or a zero terminal value."""
+    out = []
+    if components.get("warm_policy", "dreamer") != "dreamer":
+        out.append(f"warm-start policy is the {components['warm_policy']} (no dreamer checkpoint)")
+    if components.get("value") == "zero":
+        out.append("terminal value is zero (no dreamer checkpoint)")
+    return out
+
+
 def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path: Path | None = None,
              done: set[tuple[str, float, int]] | None = None) -> list[dict[str, Any]]:
     """Per-trial records of controller ``name`` at every magnitude (appended to ``trials_path`` as
@@ -431,6 +442,10 @@ def evaluate(cfg: PushEvalConfig, name: str, progress: bool = True, trials_path:
             rec["preset"] = cfg.oracle_preset if name == "oracle" else (cfg.preset if name in DYNAMICS else "")
             rec["planner"] = cfg.planner.describe() if name in PLANNERS else ""
             rec["terminal_value"] = ctrl.terminal if name in PLANNERS else ""
+            rec["components"] = ctrl.describe() if name in PLANNERS else {}
+            if name in PLANNERS and not records:  # once per controller: what stood in, visibly
+                for text in stand_ins(rec["components"]):
+                    print(f"loco eval-push: warning: {label}: {text}", file=sys.stderr, flush=True)
             records.append(rec)
             if trials_path is not None:
                 trials_path.parent.mkdir(parents=True, exist_ok=True)

@@ -182,3 +182,24 @@ def test_paired_trials_meet_identical_kicked_states(tmp_path: Path) -> None:
     assert oracle["vs_expert"]["n"] == 3 and 0.0 < oracle["vs_expert"]["mcnemar_p"] <= 1.0
     lo, hi = oracle["survival_ci95"]
     assert lo <= oracle["survival"] <= hi
+
+
+def test_a_planner_without_a_dreamer_says_what_stood_in(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The oracle over an empty checkpoint root warm-starts from the expert: one warning line per
+    controller says so, and every trial record names the component that filled each role."""
+    from planners.push_eval import stand_ins
+
+    root = tmp_path / "ckpt"
+    root.mkdir()
+    cfg = PushEvalConfig(checkpoints=root, controllers=("oracle",), kicks=(0.0,), trials=2, seeds=1,
+                         before_s=0.1, after_s=0.1, out=tmp_path, oracle_preset="realtime")
+    capsys.readouterr()
+    run(cfg)
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if line.startswith("loco eval-push: warning:")]
+    assert warnings == ["loco eval-push: warning: oracle: warm-start policy is the expert (no dreamer checkpoint)"]
+    trials = [json.loads(line) for line in (tmp_path / "push_trials.jsonl").read_text().splitlines()]
+    assert [t["components"]["warm_policy"] for t in trials] == ["expert", "expert"]
+    assert trials[0]["components"]["dynamics"] == "mujoco"
+    assert stand_ins({"warm_policy": "dreamer", "value": "zero"}) == ["terminal value is zero (no dreamer checkpoint)"]
+    assert stand_ins({"warm_policy": "dreamer", "value": "model-rollout"}) == []
