@@ -9,6 +9,10 @@ the training ``metrics.csv`` of every checkpoint under ``checkpoints/`` and ``pl
 * ``controller_hz.png``: controller frequency per variant as a candle plot (min, quartiles, max);
 * ``sample_efficiency.png``: validation error against training transitions (if measured);
 * ``planner_tracking.png``: tracking RMSE per variant;
+* ``push_survival.png`` / ``command_survival.png``: ``loco eval-push`` survival (``eval/push.json``,
+  ``eval/command.json``), with the keep-out task's table (``eval/keepout.json``) beside them;
+* ``survival_vs_error.png``: planner survival against open-loop k-step error over variants and
+  training seeds (``eval/survival_vs_error.json`` of ``loco survival-vs-error``);
 * ``report.md``: every metric as mean ± std over seeds, the claims checked, the data manifest.
 """
 
@@ -36,7 +40,7 @@ from pipeline.errors import UserError
 from pipeline.provenance import git_rev
 
 FIGURES = ("dynamics_loss.png", "prediction_error.png", "controller_hz.png", "sample_efficiency.png",
-           "planner_tracking.png", "push_survival.png", "command_survival.png")
+           "planner_tracking.png", "push_survival.png", "command_survival.png", "survival_vs_error.png")
 """Every figure the report can draw (written only when it has data)."""
 
 
@@ -225,7 +229,7 @@ def _disturbance_section(eval_dir: Path, kstep: list[dict[str, Any]], out: Path)
     from planners import push_report
 
     md: list[str] = []
-    drawn = {"push_survival.png": False, "command_survival.png": False}
+    drawn = {"push_survival.png": False, "command_survival.png": False, "survival_vs_error.png": False}
     errors: dict[str, float] = {}
     for v in sorted({r["variant"] for r in kstep}):
         vals = [r["state_err"] for r in kstep if r["variant"] == v and r["k"] == 25 and "state_err" in r]
@@ -250,7 +254,49 @@ def _disturbance_section(eval_dir: Path, kstep: list[dict[str, Any]], out: Path)
         if errors:
             rc = push_report.rank_correlation(rows, errors)
             md.append(f"Rank correlation of survival with the 25-step open-loop state error: {json.dumps(rc)}")
+    md += _keepout_section(eval_dir / "keepout.json")
+    grid_md, drawn["survival_vs_error.png"] = _survival_error_section(eval_dir / "survival_vs_error.json", out)
+    md += grid_md
     return md, drawn
+
+
+def _keepout_section(path: Path) -> list[str]:
+    """The keep-out task's table (``loco eval-push --task keepout``: ``keepout.json``)."""
+    if not path.is_file():
+        return []
+    from planners import push_report
+
+    try:
+        rows = push_report.load_rows(path)
+        body = [[str(r["controller"]), str(int(r["n"])),
+                 str(int(r["n"]) - int(r.get("survived", round(r["survival"] * r["n"])))),
+                 f"{100 * float(r['inside_fraction']):.1f} %", f"{float(r['rmse_after']):.3f}",
+                 f"{float(r['median_hz']):.1f}"] for r in rows]
+    except (ValueError, KeyError, TypeError, json.JSONDecodeError) as err:
+        raise UserError(f"{path}: unreadable keep-out rows ({err})") from None
+    return ["", "## Keep-out disc on the walking path (`loco eval-push --task keepout`)", "",
+            _table(["controller", "trials", "falls", "steps inside the disc", "tracking RMSE (m/s)", "median Hz"],
+                   body), ""]
+
+
+def _survival_error_section(path: Path, out: Path) -> tuple[list[str], bool]:
+    """Survival against open-loop error (``loco survival-vs-error``'s JSON), its figure redrawn here."""
+    if not path.is_file():
+        return [], False
+    from planners import survival_error
+
+    try:
+        res = json.loads(path.read_text())
+        survival_error.figure(res, out / "survival_vs_error.png")
+        rows = [[q["variant"], str(q["seed"]), f"{q['error']:.3f}", f"{q['mean_survival']:.2f}"] for q in res["points"]]
+        v = res["variants"]
+        line = (f"Spearman ρ over (variant, seed) points: {res['spearman_rho']:.2f} (p {res['p_value']:.2g}, "
+                f"n {res['n']}); over variant means: {v['spearman_rho']:.2f} (p {v['p_value']:.2g}, n {v['n']}).")
+    except (ValueError, KeyError, TypeError) as err:
+        raise UserError(f"{path}: unreadable survival-vs-error result ({err})") from None
+    return ["", f"## Survival against open-loop error (`loco survival-vs-error`, k = {res['k']}, "
+                f"kick {res['kick']:g} m/s, planners `{res['label']}`)", "", line, "",
+            _table(["variant", "training seed", f"k = {res['k']} state error", "survival"], rows), ""], True
 
 
 def build_report(run: Path, out: Path) -> dict[str, Any]:

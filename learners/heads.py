@@ -272,6 +272,10 @@ class DreamerConfig:
     context: bool = False
     """Reward and value heads also see the previous action and the gait clock (``loco learn``
     trains with it; False reads checkpoints trained before it existed)."""
+    value_fall_cost: float = 0.0
+    """C >= 0: in V_theta's targets a fallen (terminated) successor state is worth ``-C`` instead of 0,
+    so the value ranks states that lead to a fall below any that struggle on (``loco learn
+    --value-fall-cost``); the reward head still learns the env's reward."""
 
 
 class DreamerHeads(nn.Module):
@@ -385,7 +389,7 @@ class DreamerHeads(nn.Module):
 
 
 def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamma: float,
-                       bootstrap: Tensor | None = None) -> Tensor:
+                       bootstrap: Tensor | None = None, fall_cost: float = 0.0) -> Tensor:
     """Per-trajectory discounted returns ``G_t = r_t + gamma * G_{t+1}``.
 
     Args:
@@ -396,6 +400,9 @@ def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamm
         bootstrap: optional (N,) value estimates of each row's *successor* state; used at the last
             row of a trajectory that did not terminate (truncation / gap / end of data). None: 0
             (plain truncated Monte Carlo).
+        fall_cost: C >= 0, the terminal state of a *terminated* trajectory is worth ``-C`` (0: the
+            episode just ends; C > 0 ranks a fall below the struggle before it, the planner's
+            fall-aware objective carried into the value targets).
 
     Returns:
         (N,) float64 returns.
@@ -410,7 +417,7 @@ def discounted_returns(reward: Tensor, episode: Tensor, terminated: Tensor, gamm
     for i in range(n - 1, -1, -1):
         last = i == n - 1 or ep[i + 1] != ep[i]
         if last:
-            g = 0.0 if term[i] else boot[i]
+            g = -fall_cost if term[i] else boot[i]
         g = r[i] + gamma * g
         out[i] = g
     return torch.as_tensor(out)

@@ -27,6 +27,7 @@ only rank 0 writes.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -113,6 +114,10 @@ class LearnConfig:
     clone_extra: bool = True
     """The dreamer's cloned policy π_θ also imitates the extra archives' ``policy_action``;
     ``--no-clone-extra``: π_θ clones only the first archive's (its reward and value heads train on all rows)."""
+    value_fall_cost: float = 0.0
+    """C >= 0: the dreamer's value targets give a fallen (terminated) successor state the value ``-C``
+    (0: the episode just ends). C above the widest spread of non-falling returns makes V_θ rank any
+    fall below any struggle, like the planner's fall-aware objective. Recorded in the checkpoint."""
 
 
 def finished_files(archive: Path) -> list[Path]:
@@ -220,6 +225,7 @@ def _publish(cfg: LearnConfig, trainer: Trainer, ds: OfflineDataset, ctx: ddp.Di
         "archive": str(cfg.archive),
         "extra_archives": [str(a) for a in cfg.extra_archives],
         "clone_extra": cfg.clone_extra,
+        "value_fall_cost": cfg.value_fall_cost,
         "max_transitions": cfg.max_transitions,
         "rollout_horizon": cfg.rollout_horizon,
         "init_from": None if cfg.init_from is None else str(cfg.init_from),
@@ -273,7 +279,7 @@ def train_one(cfg: LearnConfig, variant: str, ds: OfflineDataset, ctx: ddp.DistC
     torch.manual_seed(cfg.seed)
     t0 = time.monotonic()
     task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon,
-                     clone_collectors=clone_collectors(cfg, ds))
+                     clone_collectors=clone_collectors(cfg, ds), value_fall_cost=cfg.value_fall_cost)
     if cfg.init_from is not None:
         _init_from(task, cfg.init_from)
     torch.manual_seed(cfg.seed * 1000 + ctx.rank)  # per-rank sampling stream
@@ -299,7 +305,8 @@ def follow(cfg: LearnConfig, variant: str, ctx: ddp.DistContext) -> list[Path]:
     ds = load_dataset(cfg, files)
     torch.manual_seed(cfg.seed)
     t0 = time.monotonic()
-    task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon)
+    task = make_task(variant, ds, hidden=cfg.hidden, rollout_horizon=cfg.rollout_horizon,
+                     value_fall_cost=cfg.value_fall_cost)
     torch.manual_seed(cfg.seed * 1000 + ctx.rank)
     trainer = Trainer(task, ds, _train_config(cfg, variant), ctx)
     seen = _fingerprint(files)
@@ -353,6 +360,8 @@ def run(cfg: LearnConfig) -> list[Path]:
     check_device(cfg.device)
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:
         raise UserError("--steps, --dreamer-steps, --batch-size and --eval-every must be >= 1")
+    if not math.isfinite(cfg.value_fall_cost) or cfg.value_fall_cost < 0:
+        raise UserError(f"--value-fall-cost must be a finite number >= 0, got {cfg.value_fall_cost}")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     ctx = ddp.init()

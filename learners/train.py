@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -287,10 +288,14 @@ class DreamerTask(Task):
     variant = "dreamer"
 
     def __init__(self, ds: OfflineDataset, model_cfg: DreamerConfig | None = None, hidden: int = 256,
-                 clone_collectors: tuple[str, ...] | None = None) -> None:
+                 clone_collectors: tuple[str, ...] | None = None, value_fall_cost: float | None = None) -> None:
         from dataclasses import replace
 
         cfg = model_cfg or DreamerConfig(hidden=(hidden, hidden), context=True)
+        if value_fall_cost is not None:
+            if not math.isfinite(value_fall_cost) or value_fall_cost < 0:
+                raise UserError(f"--value-fall-cost must be a finite number >= 0, got {value_fall_cost}")
+            cfg = replace(cfg, value_fall_cost=float(value_fall_cost))
         self.model_cfg = replace(cfg, n_obs=ds.obs_dim)
         self.model = DreamerHeads(self.model_cfg)
         self.ds = ds
@@ -315,7 +320,7 @@ class DreamerTask(Task):
         td = self.ds.td
         self.value_target = discounted_returns(td["next", "reward"].reshape(-1), td["episode"],
                                                td["next", "terminated"].reshape(-1), self.model_cfg.gamma,
-                                               self.bootstrap).float()
+                                               self.bootstrap, self.model_cfg.value_fall_cost).float()
 
     @torch.no_grad()
     def refresh(self, model: nn.Module) -> None:
@@ -358,10 +363,11 @@ class DreamerTask(Task):
 
 
 def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horizon: int = 1,
-              clone_collectors: tuple[str, ...] | None = None) -> Task:
+              clone_collectors: tuple[str, ...] | None = None, value_fall_cost: float | None = None) -> Task:
     """The task for a variant name (dynamics variants and heads); ``rollout_horizon`` > 1 trains a
     forward dynamics model on H-step open-loop rollouts (see :class:`DynamicsTask`); ``clone_collectors``
-    limits the dreamer's cloned policy to those collectors' rows (:class:`DreamerTask`)."""
+    limits the dreamer's cloned policy to those collectors' rows and ``value_fall_cost`` sets its value
+    targets' fall cost (:class:`DreamerTask`; None: the config's default)."""
     if variant in ALL_DYNAMICS:
         return DynamicsTask(variant, ds, hidden=hidden, rollout_horizon=rollout_horizon)
     if variant == "bnn_obs":
@@ -373,7 +379,7 @@ def make_task(variant: str, ds: OfflineDataset, hidden: int = 256, rollout_horiz
     if variant == "actuator":
         return ActuatorTask(ds, hidden=hidden)
     if variant == "dreamer":
-        return DreamerTask(ds, hidden=hidden, clone_collectors=clone_collectors)
+        return DreamerTask(ds, hidden=hidden, clone_collectors=clone_collectors, value_fall_cost=value_fall_cost)
     raise ValueError(f"unknown variant {variant!r}; choose one of {LEARN_VARIANTS}")
 
 

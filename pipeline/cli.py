@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "serve-checkpoints": ("learners.store:serve_main", "serve checkpoints over a Zenoh queryable"),
     "plan": ("planners.service:main", "closed-loop MPPI planner service with Rerun traces"),
     "eval-push": ("planners.push_eval:main", "survival after sideways kicks / command jumps, per controller"),
+    "survival-vs-error": ("planners.survival_error:main",
+                          "Spearman ρ of planner push survival against open-loop k-step error, per seed"),
     "report": ("apps.report:main", "write report.md and figures for a run"),
     "view": ("pipeline.view:main", "turn MCAP recordings into a Rerun recording"),
     "replay": ("apps.replay:main", "publish a recording back onto the bus under a new run id"),

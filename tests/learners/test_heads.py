@@ -48,6 +48,45 @@ def test_discounted_returns_by_hand() -> None:
     np.testing.assert_allclose(g.numpy(), [2.75, 3.5, 3, 1 + 0.5 * 3, 1 + 0.5 * 4])
 
 
+def test_fall_cost_values_the_fallen_state_at_minus_c() -> None:
+    """Only a *terminated* end is worth -C; a truncated one keeps its bootstrap."""
+    r = torch.tensor([1.0, 2.0, 3.0, 1.0, 1.0])
+    ep = torch.tensor([0, 0, 0, 1, 1])
+    term = torch.tensor([False, False, True, False, False])
+    boot = torch.tensor([0.0, 0.0, 100.0, 0.0, 4.0])
+    g = discounted_returns(r, ep, term, 0.5, boot, fall_cost=8.0)
+    np.testing.assert_allclose(g.numpy(), [1 + 0.5 * (2 + 0.5 * (3 - 4)), 2 + 0.5 * (3 - 4), 3 - 4,
+                                           1 + 0.5 * 3, 1 + 0.5 * 4])
+
+
+def test_dreamer_value_targets_carry_the_fall_cost(ds: OfflineDataset) -> None:
+    """``--value-fall-cost`` reaches the dreamer's config (saved with the checkpoint) and its value
+    targets: rows of a terminated episode drop by gamma^k C; bad costs are refused."""
+    from pipeline.errors import UserError
+
+    cols = columns_from_env(num_envs=2, steps=60, episode_s=0.6, seed=6)
+    cols["terminated"] = np.asarray(cols["terminated"]).copy()
+    episode = np.asarray(cols["episode_id"])
+    ends = [int(np.flatnonzero(episode == e).max()) for e in (0, 1)]
+    cols["terminated"][ends] = True  # two episodes end in a fall (the sim data has none this short)
+    ds = OfflineDataset.from_columns(cols)
+    plain = make_task("dreamer", ds, hidden=16)
+    costly = make_task("dreamer", ds, hidden=16, value_fall_cost=5.0)
+    assert plain.model_cfg.value_fall_cost == 0.0 and costly.model_cfg.value_fall_cost == 5.0
+    assert config_to_dict(costly.model_cfg)["value_fall_cost"] == 5.0
+    term = ds.td["next", "terminated"].reshape(-1)
+    ep = ds.td["episode"]
+    fell = torch.isin(ep, ep[term])
+    assert fell.any() and (~fell).any(), "the fixture needs falling and surviving episodes"
+    diff = plain.value_target - costly.value_target
+    torch.testing.assert_close(diff[~fell], torch.zeros(int((~fell).sum())))
+    last = term.nonzero().squeeze(1)
+    torch.testing.assert_close(diff[last], torch.full((len(last),), 5.0 * 0.99), atol=1e-5, rtol=0)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(UserError, match="value-fall-cost"):
+            make_task("dreamer", ds, hidden=16, value_fall_cost=bad)
+
+
 def test_history_features_respect_trajectory_starts() -> None:
     ep = torch.tensor([0, 0, 0, 1, 1])
     q = torch.arange(5.0)[:, None].repeat(1, 12)
