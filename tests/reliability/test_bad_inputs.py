@@ -69,7 +69,8 @@ UNKNOWN_FLAG = [pytest.param(name, id=f"{name}-unknown-flag") for name in COMMAN
 def test_unknown_flag_is_one_line_naming_it(name: str) -> None:
     required = {"bench": ["sim"], "info": ["x"], "recover": ["x"], "export": ["x"], "report": ["x"], "view": ["x"],
                 "ingest": ["x", "--run", "x"], "learn": ["x"], "eval-dynamics": ["x"], "replay": ["x"],
-                "convert-expert": ["x"], "reindex": ["x"]}
+                "convert-expert": ["x"], "reindex": ["x"],
+                "survival-vs-error": ["--push", "0=x", "--kstep", "x", "--out", "x"]}
     args = [name, *required.get(name, []), "--no-such-flag", "1"]
     done = _run(args)
     lines = done.stderr.strip().splitlines()
@@ -97,6 +98,8 @@ CASES: list[tuple[str, list[str], int, str | None]] = [
                        "--checkpoints", "{root}/ck0"], 2, "{root}/ck0"),
     ("learn-batch-size-negative", ["learn", "{good}", "--variant", "bnn", "--batch-size", "-1",
                                    "--checkpoints", "{root}/ck1"], 2, "{root}/ck1"),
+    ("learn-value-fall-cost-negative", ["learn", "{good}", "--variant", "dreamer", "--value-fall-cost", "-1",
+                                        "--checkpoints", "{root}/ck2"], 2, "{root}/ck2"),
     ("eval-dynamics-max-transitions-0", ["eval-dynamics", "{good}", "--max-transitions", "0"], 2, None),
     ("plan-seconds-0", ["plan", "--variant", "oracle", "--seconds", "0"], 2, None),
     ("view-max-episodes-negative", ["view", "{good}", "--max-episodes", "-1", "--save", "{root}/v0.rrd"], 2,
