@@ -40,7 +40,7 @@ from planners.mppi import MPPIConfig, discounted_returns, objective_scores
 from planners.mujoco_model import MujocoDynamics
 from planners.oracle import MujocoWorld, OracleRoot
 from planners.push_eval import PushEvalConfig, trial_env, trial_rng, walk_to_kick
-from planners.world import LearnedWorld, Root
+from planners.world import LearnedWorld, Root, input_kind_of
 
 
 def scores(r, gamma: float) -> torch.Tensor:
@@ -94,18 +94,20 @@ def main() -> None:
                           torch.zeros(1, h, 12)], 0)
         cand[-1] = 0.0
         cand = torch.cat([cand, torch.as_tensor(env.action[0], dtype=torch.float32).expand(1, h, 12)], 0)
+        kind = input_kind_of(args.variant)  # action-fed variants take the action, as the planner feeds them
         heads = dict(actuator=comps.actuator, reward=DreamerReward(comps.dreamer), policy=pi, layout=layout,
-                     gamma=gamma)
+                     gamma=gamma, input_kind=kind)
         worlds = {
             "learned_V": LearnedWorld(comps.dynamics, value=DreamerValue(comps.dreamer), **heads),
             "model_rollout": LearnedWorld(comps.dynamics, value=DreamerValue(comps.dreamer),
                                           bootstrap="policy_value", bootstrap_steps=n, **heads),
             "mujoco_heads": LearnedWorld(MujocoDynamics(env.models[0], env.substeps),
-                                         value=DreamerValue(comps.dreamer), input_kind="action",
+                                         value=DreamerValue(comps.dreamer),
                                          bootstrap="policy_value", bootstrap_steps=n,
-                                         **{**heads, "actuator": None}),
+                                         **{**heads, "actuator": None, "input_kind": "action"}),
             "model_tracking": LearnedWorld(comps.dynamics, actuator=comps.actuator, reward=reward, policy=pi,
-                                           layout=layout, bootstrap="policy", bootstrap_steps=n, gamma=gamma),
+                                           layout=layout, bootstrap="policy", bootstrap_steps=n, gamma=gamma,
+                                           input_kind=kind),
         }
         truth = oracle.rollout(o_root, cand)
         s_o = scores(truth, gamma)
