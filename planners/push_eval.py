@@ -370,8 +370,13 @@ def write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 def mppi_config(cfg: PushEvalConfig, name: str, seed: int) -> MPPIConfig:
-    """The MPPI config of controller ``name``: its preset with ``cfg.planner``'s knobs."""
-    return cfg.planner.mppi(cfg.oracle_preset if name == "oracle" else cfg.preset, seed=seed)
+    """The MPPI config of controller ``name``: its preset with ``cfg.planner``'s knobs. A controller that
+    does not plan (the expert, π_θ) gets its preset alone: the knobs are the planners', and checking them
+    against a preset nobody plans with would reject valid runs (``--oracle-preset long --knots 4``)."""
+    preset = cfg.oracle_preset if name == "oracle" else cfg.preset
+    if name not in PLANNERS:
+        return MPPIConfig.preset(preset, seed=seed)
+    return cfg.planner.mppi(preset, seed=seed)
 
 
 def label_of(cfg: PushEvalConfig, name: str) -> str:

@@ -203,3 +203,25 @@ def test_a_planner_without_a_dreamer_says_what_stood_in(tmp_path: Path, capsys: 
     assert trials[0]["components"]["dynamics"] == "mujoco"
     assert stand_ins({"warm_policy": "dreamer", "value": "zero"}) == ["terminal value is zero (no dreamer checkpoint)"]
     assert stand_ins({"warm_policy": "dreamer", "value": "model-rollout"}) == []
+
+
+def test_knobs_are_checked_against_the_planners_preset_not_the_drivers(tmp_path: Path) -> None:
+    """``--oracle-preset long --knots 4`` is valid for the oracle (H 25) while ``--preset`` (H 3) is not what
+    anyone plans with: the expert driving until the kick must not reject it. The knobs reach the oracle, and
+    the same knobs over a learned planner's H 3 preset are still one clear error before any trial."""
+    from planners.options import PlannerOptions
+    from planners.push_eval import mppi_config
+
+    root = tmp_path / "ckpt"
+    root.mkdir()
+    knobs = PlannerOptions(knots=4, samples=6, policy_trajectories=2, elites=2, std_source="fixed", init_std=0.5)
+    cfg = PushEvalConfig(checkpoints=root, controllers=("oracle",), kicks=(0.8,), trials=1, seeds=1,
+                         before_s=0.1, after_s=0.04, out=tmp_path, oracle_preset="long", preset="realtime",
+                         planner=knobs)
+    oracle = mppi_config(cfg, "oracle", 0)
+    assert (oracle.horizon, oracle.knots, oracle.std_source, oracle.init_std) == (25, 4, "fixed", 0.5)
+    assert mppi_config(cfg, "expert", 0).knots == 0  # the driver: its preset, untouched by the planners' knobs
+    rows = run(cfg)
+    assert [r["controller"] for r in rows] == ["oracle"] and rows[0]["n"] == 1
+    with pytest.raises(UserError, match=r"knots \(4\) must not exceed the horizon \(3\)"):
+        run(replace(cfg, controllers=("bnn",), out=tmp_path / "b"))
