@@ -87,11 +87,15 @@ def test_readme_sequence_ends_in_a_complete_report(tmp_path: Path) -> None:
     for sub in ("checkpoints", "eval", "plan", "report"):
         assert (run / sub).is_dir(), sub
     assert not (tmp_path / "checkpoints").exists() and not (tmp_path / "eval").exists()  # nothing outside the run
-    assert summary["missing_sections"] == [], summary
+    # the five-minute sequence runs no `loco eval-push` (minutes of MuJoCo per trial set): the report names
+    # its push section as missing instead of drawing it empty; every section the sequence feeds is there
+    assert summary["missing_sections"] == ["push"], summary
     assert set(summary["figures"]) == {"dynamics_loss.png", "prediction_error.png", "controller_hz.png",
                                        "planner_tracking.png"}, summary
-    assert summary["missing"] == ["sample_efficiency.png"]  # not asked for in this sequence
-    assert not (run / "report" / "sample_efficiency.png").exists()  # no empty-axes figure
+    not_fed = ["sample_efficiency.png", "push_survival.png", "command_survival.png", "survival_vs_error.png"]
+    assert summary["missing"] == not_fed  # not asked for in this sequence
+    for name in not_fed:
+        assert not (run / "report" / name).exists(), name  # no empty-axes figure
     md = (run / "report" / "report.md").read_text()
     for heading in ("## Data", "## Dynamics models", "## Planner", "### Stand-ins for missing checkpoints",
                     "## Figures"):
