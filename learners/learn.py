@@ -27,7 +27,6 @@ only rank 0 writes.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -44,7 +43,7 @@ from learners.dataset import DatasetConfig, OfflineDataset, archive_files, load_
 from learners.devices import check_device
 from learners.registry import ABLATIONS, LEARN_VARIANTS, LearnVariant
 from learners.store import save_checkpoint
-from learners.train import TrainConfig, Trainer, make_task
+from learners.train import TrainConfig, Trainer, check_value_fall_cost, make_task
 from pipeline.archive.select import CollectorSelection
 from pipeline.cliutil import entry_point, parse, writable_dir
 from pipeline.errors import UserError
@@ -360,8 +359,7 @@ def run(cfg: LearnConfig) -> list[Path]:
     check_device(cfg.device)
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.eval_every < 1 or (cfg.dreamer_steps or 1) < 1:
         raise UserError("--steps, --dreamer-steps, --batch-size and --eval-every must be >= 1")
-    if not math.isfinite(cfg.value_fall_cost) or cfg.value_fall_cost < 0:
-        raise UserError(f"--value-fall-cost must be a finite number >= 0, got {cfg.value_fall_cost}")
+    check_value_fall_cost(cfg.value_fall_cost)  # before any data is read
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     ctx = ddp.init()

@@ -278,6 +278,13 @@ class ActuatorTask(Task):
         return out
 
 
+def check_value_fall_cost(value: float) -> float:
+    """``value`` as the fall cost C of the dreamer's value targets; a :class:`UserError` unless finite and >= 0."""
+    if not math.isfinite(value) or value < 0:
+        raise UserError(f"--value-fall-cost must be a finite number >= 0, got {value}")
+    return float(value)
+
+
 class DreamerTask(Task):
     """Cloned policy, reward model and value function, trained together (sum of the three losses).
 
@@ -293,9 +300,7 @@ class DreamerTask(Task):
 
         cfg = model_cfg or DreamerConfig(hidden=(hidden, hidden), context=True)
         if value_fall_cost is not None:
-            if not math.isfinite(value_fall_cost) or value_fall_cost < 0:
-                raise UserError(f"--value-fall-cost must be a finite number >= 0, got {value_fall_cost}")
-            cfg = replace(cfg, value_fall_cost=float(value_fall_cost))
+            cfg = replace(cfg, value_fall_cost=check_value_fall_cost(value_fall_cost))
         self.model_cfg = replace(cfg, n_obs=ds.obs_dim)
         self.model = DreamerHeads(self.model_cfg)
         self.ds = ds
